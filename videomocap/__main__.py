@@ -1,0 +1,3 @@
+from videomocap.cli import main
+
+raise SystemExit(main())
