@@ -64,3 +64,173 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 # Subcommands are registered below, one function each (keep them thin).
+
+
+def _motion_from_args(amc: str, asf: str | None, fps: float | None):
+    """Load ``amc`` on ``asf`` (or the ASF beside it)."""
+    from videomocap.skeleton import find_asf, load_amc, load_asf
+
+    skeleton = load_asf(asf or find_asf(amc))
+    return load_amc(amc, skeleton, fps)
+
+
+@subcommand
+def _add_info(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "info", help="summarise ASF/AMC/BVH files", description="Skeleton and motion summary of each FILE."
+    )
+    parser.add_argument("files", nargs="+", metavar="FILE", help=".asf, .amc or .bvh (.gz too)")
+    parser.add_argument("--asf", help="skeleton for AMC files (default: the ASF beside each AMC)")
+    parser.add_argument("--fps", type=float, help="frame rate of AMC files (default: CMU's, 120 or 60)")
+    parser.add_argument("--json", action="store_true", help="one JSON object per file instead of text")
+    parser.set_defaults(func=_run_info)
+
+
+def _run_info(args) -> int:
+    import json
+
+    from videomocap.summary import describe_file
+
+    for path in args.files:
+        info = describe_file(path, asf=args.asf, fps=args.fps)
+        if args.json:
+            print(json.dumps(info, sort_keys=False))
+        else:
+            print(f"{path}")
+            for key, value in info.items():
+                if key != "file":
+                    print(f"  {key:<14} {value}")
+    return 0
+
+
+@subcommand
+def _add_render(subparsers) -> None:
+    from videomocap.render import VIEWS
+
+    parser = subparsers.add_parser(
+        "render",
+        help="draw a motion as mp4, gif or png contact sheet",
+        description="Skeleton animation with a ground grid: OUT ending in .mp4 (H.264), .gif or .png (contact sheet).",
+    )
+    parser.add_argument("--amc", required=True, help="motion (AMC; .gz too)")
+    parser.add_argument("--asf", help="skeleton (default: the ASF beside the AMC)")
+    parser.add_argument("-o", "--output", required=True, help="OUT.mp4, OUT.gif or OUT.png")
+    parser.add_argument("--view", choices=sorted(VIEWS), default="perspective")
+    parser.add_argument("--fixed", action="store_true", help="fixed camera framing the whole path (default: follow)")
+    parser.add_argument("--size", default=None, help="WIDTHxHEIGHT (default 640x480; 320x240 per png tile)")
+    parser.add_argument("--fps", type=float, help="frame rate of the AMC (default: CMU's)")
+    parser.add_argument("--out-fps", type=float, default=30.0, help="animation frame rate (default 30)")
+    parser.add_argument("--frames", type=int, default=12, help="contact sheet: number of frames")
+    parser.set_defaults(func=_run_render)
+
+
+def _parse_size(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
+    if text is None:
+        return default
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--size must be WIDTHxHEIGHT, got {text!r}") from None
+    if not (16 <= width <= 8192 and 16 <= height <= 8192):
+        raise UsageError(f"--size out of range: {text}")
+    return width, height
+
+
+def _run_render(args) -> int:
+    from pathlib import Path
+
+    from videomocap.render import render_motion
+
+    out = Path(args.output)
+    if out.suffix.lower() not in (".mp4", ".gif", ".png"):
+        raise UsageError(f"-o must end in .mp4, .gif or .png, got {out.name!r}")
+    size = _parse_size(args.size, (320, 240) if out.suffix.lower() == ".png" else (640, 480))
+    motion = _motion_from_args(args.amc, args.asf, args.fps)
+    render_motion(
+        motion, out, view=args.view, size=size, out_fps=args.out_fps, follow=not args.fixed,
+        sheet_frames=args.frames, progress=sys.stderr.isatty(),
+    )
+    print(f"wrote {out} ({motion.n_frames} frames, {motion.duration:.2f} s)")
+    return 0
+
+
+@subcommand
+def _add_export(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "export", help="convert ASF/AMC to BVH", description="Write the motion as BVH (Blender, game engines)."
+    )
+    parser.add_argument("--amc", required=True, help="motion (AMC; .gz too)")
+    parser.add_argument("--asf", help="skeleton (default: the ASF beside the AMC)")
+    parser.add_argument("-o", "--output", required=True, help="OUT.bvh")
+    parser.add_argument("--fps", type=float, help="frame rate of the AMC (default: CMU's, 120 or 60)")
+    parser.add_argument(
+        "--scale", type=float, default=100.0, help="BVH units per metre (default 100: centimetres; 1: metres)"
+    )
+    parser.set_defaults(func=_run_export)
+
+
+def _run_export(args) -> int:
+    from pathlib import Path
+
+    from videomocap.bvh import write_bvh
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".bvh":
+        raise UsageError(f"-o must end in .bvh, got {out.name!r}")
+    if not args.scale > 0:
+        raise UsageError("--scale must be positive")
+    motion = _motion_from_args(args.amc, args.asf, args.fps)
+    write_bvh(out, motion, scale=args.scale)
+    print(f"wrote {out} ({motion.n_frames} frames at {motion.fps:g} fps, {motion.skeleton.n_joints} joints)")
+    return 0
+
+
+@subcommand
+def _add_view(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "view",
+        help="show a motion in a local web viewer (or export it as one HTML file)",
+        description="Serve a 3D viewer of MOTION (AMC, BVH or joints JSON) on 127.0.0.1 and print "
+        "its URL; Ctrl-C stops it. With --export, write one self-contained HTML file instead.",
+    )
+    p.add_argument("motion", metavar="MOTION", help="an .amc (ASF beside it or --asf), .bvh or joints .json")
+    p.add_argument("--asf", help="the ASF skeleton of an AMC MOTION (default: the one beside it)")
+    p.add_argument("--fps", type=float, help="frame rate of an AMC (default: CMU's, 120 or 60)")
+    p.add_argument("--video", help="a video to play in sync with the motion (mp4/webm)")
+    p.add_argument("--compare", metavar="OTHER", help="a second motion, drawn in another colour, with MPJPE")
+    p.add_argument("--compare-asf", help="the ASF of an AMC given to --compare")
+    p.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--open", action="store_true", help="open the page in the default browser")
+    p.add_argument("--export", metavar="HTML", help="write one self-contained HTML file and exit")
+
+    def run(args: argparse.Namespace) -> int:
+        from pathlib import Path
+
+        from videomocap.viewer import export_html, load_source, serve
+
+        if not 0 <= args.port <= 65535:
+            raise UsageError(f"--port must be 0..65535, got {args.port}")
+        if args.fps is not None and not args.fps > 0:
+            raise UsageError(f"--fps must be > 0, got {args.fps}")
+        main_source = load_source(args.motion, asf=args.asf, fps=args.fps)
+        compare = None
+        if args.compare:
+            compare = load_source(args.compare, asf=args.compare_asf, fps=args.fps)
+        if args.video and not Path(args.video).is_file():
+            raise FileNotFoundError(f"no such file: {args.video}")
+        if args.export:
+            path = export_html(args.export, main_source, compare, args.video)
+            print(path)
+            return 0
+        serve(
+            main_source,
+            compare,
+            args.video,
+            port=args.port,
+            open_browser=args.open,
+            announce=lambda url: print(f"videomocap view: {url} (Ctrl-C stops)", flush=True),
+        )
+        print("videomocap view: stopped", file=sys.stderr)
+        return 0
+
+    p.set_defaults(func=run)
