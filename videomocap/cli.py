@@ -234,3 +234,88 @@ def _add_view(subparsers: argparse._SubParsersAction) -> None:
         return 0
 
     p.set_defaults(func=run)
+
+
+@subcommand
+def _add_devices(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "devices",
+        help="list cameras: V4L2 webcams and OpenNI2 depth cameras",
+        description="List V4L2 devices (with formats and sizes) and OpenNI2 devices; "
+        "says so when there are none. Always exits 0.",
+    )
+    p.add_argument("--json", action="store_true", help="one JSON object instead of text")
+
+    def run(args: argparse.Namespace) -> int:
+        import json
+
+        from videomocap.sources import list_devices
+
+        found = list_devices()
+        if args.json:
+            print(json.dumps(found))
+            return 0
+        print("V4L2:" if found["v4l2"] else "V4L2: no devices (no /dev/video*)")
+        for dev in found["v4l2"]:
+            print(f"  {dev['path']}  {dev['name']}" + (f"  ({dev['error']})" if "error" in dev else ""))
+            for fourcc, sizes in dev["formats"].items():
+                print(f"    {fourcc}: {' '.join(sizes) or '(sizes not listed)'}")
+        if found["openni2_error"]:
+            print(f"OpenNI2: unavailable: {found['openni2_error']}")
+        elif not found["openni2"]:
+            print("OpenNI2: no devices")
+        else:
+            print("OpenNI2:")
+            for dev in found["openni2"]:
+                print(f"  openni2:{dev['uri']}  {dev['vendor']} {dev['name']}")
+        return 0
+
+    p.set_defaults(func=run)
+
+
+@subcommand
+def _add_record(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "record",
+        help="save what a camera gives: colour video, depth PNGs + intrinsics, or .oni",
+        description="Record SOURCE (a camera, or any source) to OUT: .mp4/.avi/.mkv/.webm for "
+        "colour, .oni for depth (and colour), else a folder of 16-bit depth PNGs (mm), colour "
+        "PNGs and intrinsics.json. Ctrl-C stops and keeps every frame written.",
+    )
+    p.add_argument("source", metavar="SOURCE", help="/dev/video0, v4l2:0, openni2:, openni2:URI, a file...")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="OUT.mp4, OUT.oni or a folder")
+    p.add_argument("--frames", type=int, help="stop after this many frames")
+    p.add_argument("--seconds", type=float, help="stop after this many seconds")
+    p.add_argument("--width", type=int, help="camera: requested width")
+    p.add_argument("--height", type=int, help="camera: requested height")
+    p.add_argument("--fps", type=float, help="camera: requested frame rate")
+    p.add_argument("--pixel-format", choices=("MJPG", "YUYV"), help="V4L2: pixel format")
+
+    def run(args: argparse.Namespace) -> int:
+        from videomocap.sources import open_source
+        from videomocap.sources.record import record
+        from videomocap.sources.v4l2 import parse_v4l2_spec
+
+        if args.frames is not None and args.frames < 1:
+            raise UsageError(f"--frames must be >= 1, got {args.frames}")
+        if args.seconds is not None and not args.seconds > 0:
+            raise UsageError(f"--seconds must be > 0, got {args.seconds}")
+        options = {}
+        camera = args.source.startswith("openni2:") or parse_v4l2_spec(args.source) is not None
+        for key in ("width", "height", "fps"):
+            value = getattr(args, key)
+            if value is not None:
+                if not camera:
+                    raise UsageError(f"--{key} applies to cameras only")
+                options[key] = int(value) if args.source.startswith("openni2:") else value
+        if args.pixel_format:
+            if args.source.startswith("openni2:") or not camera:
+                raise UsageError("--pixel-format applies to V4L2 cameras only")
+            options["pixel_format"] = args.pixel_format
+        with open_source(args.source, **options) as source:
+            result = record(source, args.output, max_frames=args.frames, seconds=args.seconds)
+        how = " (stopped by Ctrl-C)" if result.interrupted else ""
+        print(f"recorded {result.frames} frames to {result.path}{how}; {result.dropped} dropped")
+        return 0
+
+    p.set_defaults(func=run)
