@@ -1,0 +1,635 @@
+"""The skinned body on a Skeleton: the MakeHuman hm08 mesh posed by any CMU ASF skeleton.
+
+``Body.from_skeleton(skel, shape=Shape(...))`` fits the MakeHuman base mesh (CC0, in
+``../shared/data/body``) to a CMU ASF skeleton: each ASF bone takes the vertices that the MPFB
+``cmu_mb`` rig weights to it (``asf_name_map.json``), rotated from the mesh's A-pose direction to
+the ASF rest direction and stretched along the bone to the ASF length (across the bone the mesh
+keeps its girth, scaled by one factor for the whole body). Linear blend skinning with four
+weights per vertex then poses it with the skeleton's own rotations, so for a vertex ``v`` of
+the ASF-rest body held by bone ``k`` alone, ``v' = R_k (v - rest_start_k) + start_k`` with
+``R_k`` and ``start_k`` (the parent's end point) from ``skeleton.fk``: the mesh follows the ASF
+forward kinematics exactly.
+
+What it gives (all metres, CMU world frame, Y up):
+
+* ``body.skin(dofs) -> (T, V, 3)`` the skin surface (13,380 vertices of the mesh's ``body``
+  group; ``body.faces`` ``(F, 3)`` triangles), ``body.bone_transforms(dofs) -> (T, J, 3, 4)``;
+* ``body.landmarks(dofs) -> (T, 23, 3)`` the keypoints of DESIGN.md "Keypoints"
+  (``KEYPOINT_NAMES``), each defined once on the mesh (joint cubes, face and foot vertices);
+* ``body.capsules(dofs) -> (T, C, 2, 3)`` end points of a capsule proxy, radii
+  ``body.capsule_radii (C,)`` and owners ``body.capsule_bones (C,)``, for fast depth fitting;
+* ``body.part_labels (V,)`` one body part per vertex (``PART_NAMES``: the 31 CMU bones, the
+  vertex's largest skinning weight), as the renderers colour them.
+
+Mapping notes (checked against rest poses, see tests/test_body.py): the CMU forearm is two ASF
+bones, ``lradius`` (elbow flexion) and ``lwrist`` (its only dof ``ry`` is the forearm twist
+about the bone), so the rig's forearm vertices are split between them along the forearm and
+the wrist flexion (``lhand``) sits at the mesh wrist. The leaf-ish bones whose ASF lengths do
+not describe the mesh segment (``head``, toes, hand, fingers, thumb) keep the mesh proportions
+(``FREE_BONES``): their ends are the mesh's, not the ASF's.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import os
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from videomocap.skeleton import Skeleton, fk
+
+KEYPOINT_NAMES: tuple[str, ...] = (
+    "nose", "left_eye", "right_eye", "left_ear", "right_ear",
+    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+    "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+    "neck", "head_top", "pelvis", "left_heel", "right_heel", "left_big_toe", "right_big_toe",
+)  # DESIGN.md "Keypoints": COCO-17 order, then the six extra points
+
+# The 31 CMU ASF bones: the body-part labels of the renders (label i = PART_NAMES[i]).
+PART_NAMES: tuple[str, ...] = (
+    "root", "lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes",
+    "rhipjoint", "rfemur", "rtibia", "rfoot", "rtoes",
+    "lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head",
+    "lclavicle", "lhumerus", "lradius", "lwrist", "lhand", "lfingers", "lthumb",
+    "rclavicle", "rhumerus", "rradius", "rwrist", "rhand", "rfingers", "rthumb",
+)
+
+# ASF bones whose ASF length does not describe the mesh segment: they keep mesh proportions.
+FREE_BONES = frozenset({"head", "ltoes", "rtoes", "lhand", "rhand", "lfingers", "rfingers", "lthumb", "rthumb"})
+
+N_BODY_VERTICES = 13380  # vertices 0..13379 are the skin (group "body"); the rest are helpers
+N_INFLUENCES = 4
+
+# Keypoint tolerance (metres) behind the visible surface before a point counts as occluded:
+# surface landmarks sit on the skin, joint centres inside a limb.
+KEYPOINT_DEPTH_TOLERANCE: dict[str, float] = {
+    "nose": 0.04, "left_eye": 0.05, "right_eye": 0.05, "left_ear": 0.05, "right_ear": 0.05,
+    "head_top": 0.06, "neck": 0.12, "pelvis": 0.2, "left_heel": 0.06, "right_heel": 0.06,
+    "left_big_toe": 0.05, "right_big_toe": 0.05,
+    "left_hip": 0.16, "right_hip": 0.16, "left_shoulder": 0.12, "right_shoulder": 0.12,
+    "left_knee": 0.1, "right_knee": 0.1, "left_elbow": 0.08, "right_elbow": 0.08,
+    "left_wrist": 0.06, "right_wrist": 0.06, "left_ankle": 0.08, "right_ankle": 0.08,
+}
+
+
+def data_root() -> Path:
+    """``$VIDEOMOCAP_DATA`` or ``../shared/data`` beside the repository (the shared assets)."""
+    env = os.environ.get("VIDEOMOCAP_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def body_dir() -> Path:
+    path = data_root() / "body"
+    if not path.is_dir():
+        raise FileNotFoundError(f"body assets not found: {path} (set VIDEOMOCAP_DATA)")
+    return path
+
+
+# ----------------------------------------------------------------------------------- the assets
+
+
+@dataclass(frozen=True)
+class MeshAssets:
+    """The hm08 mesh as read from ``body/`` (metres, OBJ frame = CMU frame: Y up, faces +Z,
+    +X the subject's left). Vertex indices are the mesh's own 0..19157."""
+
+    vertices: np.ndarray  # (19158, 3) float64 metres
+    uvs: np.ndarray  # (U, 2) float64
+    faces: np.ndarray  # (F, 3) int: body-group triangles, vertex indices
+    face_uvs: np.ndarray  # (F, 3) int: uv indices of the same corners
+    groups: dict[str, np.ndarray]  # group name -> vertex indices (joint cubes: 8 each)
+    rig_weights: dict[str, np.ndarray]  # rig bone -> (N, 2) [vertex, weight]
+    rig: dict
+    name_map: dict
+
+
+def _read_text(path: Path) -> str:
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt") as handle:
+        return handle.read()
+
+
+@lru_cache(maxsize=1)
+def load_assets(root: str | None = None) -> MeshAssets:
+    """Parse base.obj (keeping the mesh's own vertex indices), the cmu_mb rig and its weights."""
+    folder = Path(root) if root else body_dir()
+    vertices, uvs, faces, face_uvs = [], [], [], []
+    groups: dict[str, set[int]] = {}
+    group = None
+    for line in _read_text(folder / "mesh" / "base.obj.gz").splitlines():
+        if line.startswith("v "):
+            vertices.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("vt "):
+            uvs.append([float(x) for x in line.split()[1:3]])
+        elif line.startswith("g "):
+            group = line[2:].strip()
+            groups.setdefault(group, set())
+        elif line.startswith("f "):
+            corners = [c.split("/") for c in line.split()[1:]]
+            v = [int(c[0]) - 1 for c in corners]
+            t = [int(c[1]) - 1 if len(c) > 1 and c[1] else 0 for c in corners]
+            groups[group].update(v)
+            if group == "body":
+                for i in range(1, len(v) - 1):  # fan the quads into triangles
+                    faces.append([v[0], v[i], v[i + 1]])
+                    face_uvs.append([t[0], t[i], t[i + 1]])
+    weights_json = json.loads(_read_text(folder / "rigs" / "weights.cmu_mb.json.gz"))["weights"]
+    return MeshAssets(
+        vertices=np.asarray(vertices) * 0.1,  # decimetres -> metres
+        uvs=np.asarray(uvs),
+        faces=np.asarray(faces, dtype=np.int64),
+        face_uvs=np.asarray(face_uvs, dtype=np.int64),
+        groups={k: np.asarray(sorted(v), dtype=np.int64) for k, v in groups.items()},
+        rig_weights={k: np.asarray(v, dtype=np.float64) for k, v in weights_json.items()},
+        rig=json.loads(_read_text(folder / "rigs" / "rig.cmu_mb.json")),
+        name_map=json.loads(_read_text(folder / "asf_name_map.json")),
+    )
+
+
+@lru_cache(maxsize=64)
+def _target(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """A macro target: (indices (N,), offsets (N, 3) metres)."""
+    path = body_dir() / "targets" / "macrodetails" / f"{name}.target.gz"
+    rows = [line.split() for line in _read_text(path).splitlines() if line and not line.startswith("#")]
+    if not rows:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    table = np.asarray(rows, dtype=np.float64)
+    return table[:, 0].astype(np.int64), table[:, 1:4] * 0.1
+
+
+# ----------------------------------------------------------------------------------- body shape
+
+
+@dataclass(frozen=True)
+class Shape:
+    """MakeHuman macro sliders, each in [0, 1] (MakeHuman's scale; 0.5 = average).
+
+    ``gender`` 0 female .. 1 male; ``age`` 0.5 = 25 years .. 1 = 90 (adults only here);
+    ``muscle``, ``weight``; ``race`` shares (african, asian, caucasian) summing to 1. Height comes
+    from the skeleton's bone lengths, not from a slider.
+    """
+
+    gender: float = 0.5
+    age: float = 0.5
+    muscle: float = 0.5
+    weight: float = 0.5
+    race: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
+
+    @classmethod
+    def random(cls, rng: np.random.Generator) -> Shape:
+        """A plausible adult: blended targets, never one at full weight by construction."""
+        race = rng.dirichlet([0.7, 0.7, 0.7])
+        return cls(
+            gender=float(rng.uniform(0.0, 1.0)),
+            age=float(rng.uniform(0.5, 0.85)),
+            muscle=float(np.clip(rng.normal(0.5, 0.18), 0.05, 0.95)),
+            weight=float(np.clip(rng.normal(0.5, 0.2), 0.1, 0.95)),
+            race=(float(race[0]), float(race[1]), float(race[2])),
+        )
+
+    def target_weights(self) -> dict[str, float]:
+        """Macro target name -> weight (macro.json's interpolation; products of components)."""
+        gender = {"female": 1.0 - self.gender, "male": self.gender}
+        age_t = float(np.clip((self.age - 0.5) / 0.5, 0.0, 1.0))
+        age = {"young": 1.0 - age_t, "old": age_t}
+
+        def three(value: float, stem: str) -> dict[str, float]:
+            if value < 0.5:
+                t = value / 0.5
+                return {f"min{stem}": 1.0 - t, f"average{stem}": t}
+            t = (value - 0.5) / 0.5
+            return {f"average{stem}": 1.0 - t, f"max{stem}": t}
+
+        muscle, weight = three(self.muscle, "muscle"), three(self.weight, "weight")
+        out: dict[str, float] = {}
+        for race_name, share in zip(("african", "asian", "caucasian"), self.race, strict=True):
+            for g, wg in gender.items():
+                for a, wa in age.items():
+                    out[f"{race_name}-{g}-{a}"] = share * wg * wa
+        for g, wg in gender.items():
+            for a, wa in age.items():
+                for m, wm in muscle.items():
+                    for w, ww in weight.items():
+                        out[f"universal-{g}-{a}-{m}-{w}"] = wg * wa * wm * ww
+        return {k: v for k, v in out.items() if v > 1e-4}
+
+
+def shaped_vertices(shape: Shape, assets: MeshAssets | None = None) -> np.ndarray:
+    """All 19,158 mesh vertices with the macro targets applied, ``(V, 3)`` metres, A-pose."""
+    assets = assets or load_assets()
+    vertices = assets.vertices.copy()
+    for name, weight in shape.target_weights().items():
+        index, offset = _target(name)
+        np.add.at(vertices, index, weight * offset)
+    return vertices
+
+
+# ------------------------------------------------------------------------- rig -> ASF segments
+
+
+def _cube(assets: MeshAssets, vertices: np.ndarray, name: str) -> np.ndarray:
+    return vertices[assets.groups[name]].mean(axis=0)
+
+
+def _endpoint(assets: MeshAssets, vertices: np.ndarray, spec: dict) -> np.ndarray:
+    if spec["strategy"] == "CUBE":
+        return _cube(assets, vertices, spec["cube_name"])
+    if spec["strategy"] == "MEAN":
+        return vertices[spec["vertex_indices"]].mean(axis=0)
+    return vertices[spec["vertex_index"]]
+
+
+def _rig_joints(assets: MeshAssets, vertices: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Rig bone -> (head, tail) on the (shaped) mesh, metres, OBJ frame."""
+    return {
+        bone: (_endpoint(assets, vertices, spec["head"]), _endpoint(assets, vertices, spec["tail"]))
+        for bone, spec in assets.rig.items()
+    }
+
+
+def _mesh_segments(assets: MeshAssets, vertices: np.ndarray, forearm_split: dict[str, float]
+                   ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """ASF bone -> (start, end) of the mesh segment that bone spans, metres, mesh A-pose.
+
+    A child's start is its ASF parent's end on the mesh, so that segments chain as ASF bones do
+    (the rig's LowerBack and clavicle pivots differ from the ASF's; see asf_name_map.json).
+    """
+    rig = _rig_joints(assets, vertices)
+    pelvis = rig["Hips"][0]
+    seg: dict[str, tuple[np.ndarray, np.ndarray]] = {"root": (pelvis, pelvis)}
+    for s, side in (("l", "Left"), ("r", "Right")):
+        hip = rig[f"{s.upper()}HipJoint"][1]
+        knee, ankle = rig[f"{side}Leg"][0], rig[f"{side}Leg"][1]
+        toe = rig[f"{side}Foot"][1]
+        seg[f"{s}hipjoint"] = (pelvis, hip)
+        seg[f"{s}femur"] = (hip, knee)
+        seg[f"{s}tibia"] = (knee, ankle)
+        seg[f"{s}foot"] = (ankle, toe)
+        seg[f"{s}toes"] = (toe, rig[f"{side}ToeBase"][1])
+        shoulder, elbow = rig[f"{side}Arm"][0], rig[f"{side}Arm"][1]
+        wrist = rig[f"{side}ForeArm"][1]
+        split = elbow + forearm_split[s] * (wrist - elbow)
+        knuckle = rig[f"{side}FingerBase"][1]
+        seg[f"{s}clavicle"] = (rig["Spine1"][1], shoulder)
+        seg[f"{s}humerus"] = (shoulder, elbow)
+        seg[f"{s}radius"] = (elbow, split)
+        seg[f"{s}wrist"] = (split, wrist)
+        seg[f"{s}hand"] = (wrist, knuckle)
+        seg[f"{s}fingers"] = (knuckle, rig[f"{side}HandFinger1"][1])
+        thumb = "LThumb" if s == "l" else "RThumb"
+        seg[f"{s}thumb"] = (wrist, rig[thumb][1])
+    seg["lowerback"] = (pelvis, rig["LowerBack"][1])
+    seg["upperback"] = (rig["LowerBack"][1], rig["Spine"][1])
+    seg["thorax"] = (rig["Spine"][1], rig["Spine1"][1])
+    seg["lowerneck"] = (rig["Spine1"][1], rig["Neck"][1])
+    seg["upperneck"] = (rig["Neck"][1], rig["Neck1"][1])
+    seg["head"] = (rig["Neck1"][1], rig["Head"][1])
+    return seg
+
+
+def _asf_weights(assets: MeshAssets, vertices: np.ndarray, forearm_split: dict[str, float]) -> np.ndarray:
+    """Dense skinning weights ``(19158, 31)`` over PART_NAMES, rows summing to 1.
+
+    The rig's forearm weight is shared between ``*radius`` (proximal) and ``*wrist`` (distal)
+    with a smooth ramp at the ASF split point; hand and palm go to ``*hand``.
+    """
+    n = len(assets.vertices)
+    weights = np.zeros((n, len(PART_NAMES)))
+    column = {name: i for i, name in enumerate(PART_NAMES)}
+    rig = _rig_joints(assets, vertices)
+    rig_to_asf = {bone: entry["asf"] for bone, entry in assets.name_map["cmu_mb"].items()}
+    for bone, table in assets.rig_weights.items():
+        index, w = table[:, 0].astype(np.int64), table[:, 1]
+        asf = rig_to_asf[bone]
+        if asf in ("lradius", "rradius"):
+            s = asf[0]
+            elbow, wrist = rig[bone]
+            axis = wrist - elbow
+            t = (vertices[index] - elbow) @ axis / (axis @ axis)
+            distal = np.clip((t - forearm_split[s]) / 0.3 + 0.5, 0.0, 1.0)
+            np.add.at(weights[:, column[f"{s}radius"]], index, w * (1.0 - distal))
+            np.add.at(weights[:, column[f"{s}wrist"]], index, w * distal)
+        elif asf in ("lwrist", "rwrist"):  # the rig's wrist->palm bone: part of the ASF hand
+            np.add.at(weights[:, column[f"{asf[0]}hand"]], index, w)
+        else:
+            np.add.at(weights[:, column[asf]], index, w)
+    return weights / np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
+
+
+def _top_influences(weights: np.ndarray, k: int = N_INFLUENCES) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` largest weights per row, renormalised: (indices (V, k) int32, weights (V, k))."""
+    index = np.argsort(-weights, axis=1)[:, :k]
+    top = np.take_along_axis(weights, index, axis=1)
+    return index.astype(np.int32), top / top.sum(axis=1, keepdims=True)
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector ``a`` to unit vector ``b`` (3, 3)."""
+    v, c = np.cross(a, b), float(a @ b)
+    if c < -0.999999:  # opposite: half turn about any axis orthogonal to a
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    vx = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + vx + vx @ vx / (1.0 + c)
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals ``(V, 3)`` of a triangle mesh (unit; zero for unused vertices)."""
+    tri = vertices[faces]
+    face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals = np.zeros_like(vertices)
+    for corner in range(3):
+        np.add.at(normals, faces[:, corner], face_normals)
+    return normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
+
+
+# ------------------------------------------------------------------------------------ landmarks
+
+
+# Joint-centre keypoints ride rigidly on the ASF bone that ends there (the joint cubes' own rig
+# weights follow the rig's pivots, not the ASF segments); surface points use the skin weights.
+LANDMARK_BONES: dict[str, str] = {
+    "neck": "upperneck", "pelvis": "root",
+    "left_shoulder": "lclavicle", "right_shoulder": "rclavicle",
+    "left_elbow": "lhumerus", "right_elbow": "rhumerus",
+    "left_wrist": "lwrist", "right_wrist": "rwrist",
+    "left_hip": "lhipjoint", "right_hip": "rhipjoint",
+    "left_knee": "lfemur", "right_knee": "rfemur",
+    "left_ankle": "ltibia", "right_ankle": "rtibia",
+    "left_big_toe": "ltoes", "right_big_toe": "rtoes",
+}
+
+
+def _landmark_table(assets: MeshAssets, vertices: np.ndarray) -> dict[str, dict[int, float]]:
+    """Keypoint name -> {mesh vertex: coefficient}: a fixed weighted mean of mesh vertices."""
+    body25 = assets.name_map["openpose_body25"]["keypoints"]
+
+    def mean(indices) -> dict[int, float]:
+        indices = [int(i) for i in indices]
+        return {i: 1.0 / len(indices) for i in indices}
+
+    def spec(name: str) -> dict[int, float]:
+        position = body25[name]["position"]
+        if position["strategy"] == "CUBE":
+            return mean(assets.groups[position["cube_name"]])
+        return mean(position["vertex_indices"])
+
+    def cube(name: str) -> dict[int, float]:
+        return mean(assets.groups[name])
+
+    # head_top: the crown, the highest skin vertices of the raw mesh near the midline
+    skin = vertices[:N_BODY_VERTICES]
+    near_mid = np.flatnonzero(np.abs(skin[:, 0]) < 0.02)
+    crown = near_mid[np.argsort(-skin[near_mid, 1])[:6]]
+    table = {
+        "nose": spec("Nose"), "left_eye": spec("LEye"), "right_eye": spec("REye"),
+        "left_ear": spec("LEar"), "right_ear": spec("REar"),
+        # under the chin: halfway from mid-neck (rig Neck tail) to the skull-base joint cube
+        "neck": {**{i: 0.5 * c for i, c in cube("joint-head").items()}, 246: 0.25, 8263: 0.25},
+        "head_top": mean(crown),
+        "left_heel": spec("LHeel"), "right_heel": spec("RHeel"),
+        "left_big_toe": spec("LBigToe"), "right_big_toe": spec("RBigToe"),
+    }
+    for side, s in (("left", "l"), ("right", "r")):
+        table[f"{side}_shoulder"] = cube(f"joint-{s}-shoulder")
+        table[f"{side}_elbow"] = cube(f"joint-{s}-elbow")
+        table[f"{side}_wrist"] = cube(f"joint-{s}-hand")
+        table[f"{side}_hip"] = cube(f"joint-{s}-upper-leg")
+        table[f"{side}_knee"] = cube(f"joint-{s}-knee")
+        table[f"{side}_ankle"] = cube(f"joint-{s}-ankle")
+    pelvis = {i: 0.5 * c for i, c in table["left_hip"].items()}
+    pelvis.update({i: 0.5 * c for i, c in table["right_hip"].items()})
+    table["pelvis"] = pelvis
+    return {name: table[name] for name in KEYPOINT_NAMES}
+
+
+# ------------------------------------------------------------------------------------- the body
+
+
+@dataclass(frozen=True, eq=False)
+class Body:
+    """A skinned body fitted to one Skeleton (build with ``Body.from_skeleton``).
+
+    Arrays (metres, CMU world frame unless said):
+
+    * ``bind_vertices (V, 3)``: the skin vertices in the mesh's own A-pose (what the bone
+      transforms act on), ``bind_normals (V, 3)``;
+    * ``faces (F, 3)`` int triangles over the V = 13,380 skin vertices; ``face_uvs (F, 3)`` into
+      ``uvs (U, 2)`` (texture coordinates, v up);
+    * ``influences (V, 4)`` int indices into ``skeleton.names`` and ``influence_weights (V, 4)``
+      (summing to 1); ``part_labels (V,)`` int index into ``PART_NAMES``;
+    * ``bind (J, 3, 4)``: per bone ``[A_k S_k | -A_k S_k mesh_start_k]``, the map from mesh
+      A-pose to the bone's ASF rest frame (relative to its start); ``segment_vectors (J, 3)``
+      the mesh segment of each bone after that map (``= length_k direction_k`` unless free).
+    """
+
+    skeleton: Skeleton
+    shape: Shape
+    bind_vertices: np.ndarray
+    bind_normals: np.ndarray
+    faces: np.ndarray
+    face_uvs: np.ndarray
+    uvs: np.ndarray
+    influences: np.ndarray
+    influence_weights: np.ndarray
+    part_labels: np.ndarray
+    bind: np.ndarray
+    segment_vectors: np.ndarray
+    landmark_weights: np.ndarray  # (K, J, 4): homogeneous bind-space landmark per bone
+    capsule_bones: np.ndarray  # (C,) int joint index
+    capsule_local: np.ndarray  # (C, 2, 4) homogeneous bind-space end points
+    capsule_radii: np.ndarray  # (C,) metres
+    girth_scale: float
+    bone_along: np.ndarray = field(repr=False)  # (V,) position along the vertex's part, 0..1
+
+    @classmethod
+    def from_skeleton(cls, skeleton: Skeleton, shape: Shape | None = None) -> Body:
+        """Fit the MakeHuman mesh with ``shape`` (default: MakeHuman's average human) to
+        ``skeleton`` (any CMU ASF skeleton, any bone lengths). Raises ``ValueError`` if the
+        skeleton lacks one of the 31 CMU bones."""
+        shape = shape or Shape()
+        missing = [name for name in PART_NAMES if name not in skeleton.names]
+        if missing:
+            raise ValueError(f"skeleton lacks CMU bones {missing}; the body needs all 31 of {PART_NAMES}")
+        assets = load_assets()
+        vertices = shaped_vertices(shape, assets)
+        split = {}
+        for s in "lr":
+            radius, wrist = skeleton.lengths[skeleton.index(f"{s}radius")], skeleton.lengths[skeleton.index(f"{s}wrist")]
+            split[s] = float(radius / max(radius + wrist, 1e-9))
+        segments = _mesh_segments(assets, vertices, split)
+        joints = [skeleton.index(name) for name in PART_NAMES]  # PART_NAMES column -> joint index
+
+        # one girth factor for the whole body: ASF over mesh length of legs and spine
+        core = ("lfemur", "ltibia", "rfemur", "rtibia", "lowerback", "upperback", "thorax")
+        asf_core = sum(skeleton.lengths[skeleton.index(b)] for b in core)
+        mesh_core = sum(np.linalg.norm(segments[b][1] - segments[b][0]) for b in core)
+        girth = float(asf_core / mesh_core)
+
+        n_joints = skeleton.n_joints
+        bind = np.zeros((n_joints, 3, 4))
+        bind[:, :, :3] = np.eye(3) * girth
+        segment_vectors = np.zeros((n_joints, 3))
+        for name in PART_NAMES:
+            j = skeleton.index(name)
+            start, end = segments[name]
+            vector = end - start
+            mesh_length = float(np.linalg.norm(vector))
+            if name == "root" or mesh_length < 1e-6:
+                linear = np.eye(3) * girth
+            else:
+                u = vector / mesh_length
+                rotate = _rotation_between(u, skeleton.directions[j])
+                along = girth if name in FREE_BONES else float(skeleton.lengths[j]) / mesh_length
+                linear = rotate @ (girth * np.eye(3) + (along - girth) * np.outer(u, u))
+            bind[j, :, :3] = linear
+            bind[j, :, 3] = -linear @ start
+            segment_vectors[j] = linear @ vector
+
+        dense = _asf_weights(assets, vertices, split)
+        skin_dense = dense[:N_BODY_VERTICES]
+        columns, top = _top_influences(skin_dense)
+        influences = np.asarray(joints, dtype=np.int32)[columns]
+        part_labels = np.argmax(skin_dense, axis=1)
+
+        # landmarks as homogeneous bind-space points per bone (LBS is linear in the vertex)
+        cols, tw = _top_influences(dense)
+        landmark_weights = np.zeros((len(KEYPOINT_NAMES), n_joints, 4))
+        for k, (name, coefficients) in enumerate(_landmark_table(assets, assets.vertices).items()):
+            for vertex, c in coefficients.items():
+                influences_v = zip(cols[vertex], tw[vertex], strict=True)
+                if name == "pelvis":  # the midpoint of the two hip centres, each on its hip bone
+                    side = "lhipjoint" if vertex in assets.groups["joint-l-upper-leg"] else "rhipjoint"
+                    influences_v = [(PART_NAMES.index(side), 1.0)]
+                elif name in LANDMARK_BONES:
+                    influences_v = [(PART_NAMES.index(LANDMARK_BONES[name]), 1.0)]
+                for col, w in influences_v:
+                    landmark_weights[k, joints[col], :3] += c * w * vertices[vertex]
+                    landmark_weights[k, joints[col], 3] += c * w
+
+        skin_vertices = vertices[:N_BODY_VERTICES]
+        normals = _vertex_normals(skin_vertices, assets.faces)
+        # position along each vertex's part segment, 0 at its start, 1 at its end (for garments)
+        starts = np.array([segments[name][0] for name in PART_NAMES])
+        vectors = np.array([segments[name][1] - segments[name][0] for name in PART_NAMES])
+        d = vectors[part_labels]
+        along = np.einsum("vi,vi->v", skin_vertices - starts[part_labels], d) / np.maximum(
+            np.einsum("vi,vi->v", d, d), 1e-12)
+
+        body = cls(
+            skeleton=skeleton, shape=shape, bind_vertices=skin_vertices, bind_normals=normals,
+            faces=assets.faces, face_uvs=assets.face_uvs, uvs=assets.uvs, influences=influences,
+            influence_weights=top, part_labels=part_labels, bind=bind, segment_vectors=segment_vectors,
+            landmark_weights=landmark_weights, capsule_bones=np.zeros(0, dtype=np.int64),
+            capsule_local=np.zeros((0, 2, 4)), capsule_radii=np.zeros(0), girth_scale=girth,
+            bone_along=np.clip(along, -0.5, 1.5),
+        )
+        bones, local, radii = _fit_capsules(body, joints)
+        object.__setattr__(body, "capsule_bones", bones)
+        object.__setattr__(body, "capsule_local", local)
+        object.__setattr__(body, "capsule_radii", radii)
+        return body
+
+    # ------------------------------------------------------------------------------- posing
+
+    def bone_transforms(self, dofs: np.ndarray) -> np.ndarray:
+        """Per-bone skinning transforms ``(..., J, 3, 4)`` for dofs ``(..., D)``: a bind-space
+        point ``p`` (mesh A-pose, metres) held by bone ``k`` goes to ``T_k [p; 1]`` (world)."""
+        dofs = np.asarray(dofs, dtype=np.float64)
+        positions, rotations = fk(self.skeleton, dofs)
+        linear = rotations @ self.bind[:, :, :3]  # (..., J, 3, 3)
+        starts = self.bone_starts(positions, rotations)
+        translation = starts + np.einsum("...jab,jb->...ja", rotations, self.bind[:, :, 3])
+        return np.concatenate([linear, translation[..., None]], axis=-1)
+
+    def bone_starts(self, positions: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+        """Start point of every bone ``(..., J, 3)``: the root position, else the parent's end
+        on this body (the ASF end point, except below a FREE bone: the mesh's own end)."""
+        skeleton = self.skeleton
+        ends = np.empty_like(positions)
+        starts = np.empty_like(positions)
+        free = {skeleton.index(name) for name in FREE_BONES}
+        for j, parent in enumerate(skeleton.parents):
+            if parent < 0:
+                starts[..., j, :] = positions[..., j, :]
+                ends[..., j, :] = positions[..., j, :]
+                continue
+            starts[..., j, :] = ends[..., parent, :]
+            if j in free:
+                ends[..., j, :] = starts[..., j, :] + rotations[..., j, :, :] @ self.segment_vectors[j]
+            else:
+                ends[..., j, :] = starts[..., j, :] + positions[..., j, :] - positions[..., parent, :]
+        return starts
+
+    def skin(self, dofs: np.ndarray) -> np.ndarray:
+        """Skin vertices ``(T, V, 3)`` metres, world frame, for dofs ``(T, D)`` (``(V, 3)`` for
+        ``(D,)``): linear blend skinning, four weights per vertex."""
+        transforms = self.bone_transforms(dofs)  # (..., J, 3, 4)
+        batch = transforms.shape[:-3]
+        blended = (self.dense_weights @ transforms.reshape(*batch, -1, 12)).reshape(*batch, -1, 3, 4)
+        return np.einsum("...vcd,vd->...vc", blended[..., :3], self.bind_vertices) + blended[..., 3]
+
+    @property
+    def dense_weights(self) -> np.ndarray:
+        """The skinning weights as a dense ``(V, J)`` matrix (four non-zeros per row)."""
+        cached = self.__dict__.get("_dense_weights")
+        if cached is None:
+            cached = np.zeros((len(self.bind_vertices), self.skeleton.n_joints))
+            np.put_along_axis(cached, self.influences.astype(np.int64), self.influence_weights, axis=1)
+            object.__setattr__(self, "_dense_weights", cached)
+        return cached
+
+    def landmarks(self, dofs: np.ndarray) -> np.ndarray:
+        """The 23 keypoints ``(T, 23, 3)`` metres, world frame, in ``KEYPOINT_NAMES`` order."""
+        transforms = self.bone_transforms(dofs)
+        return np.einsum("...jcd,kjd->...kc", transforms, self.landmark_weights)
+
+    def capsules(self, dofs: np.ndarray) -> np.ndarray:
+        """Capsule end points ``(T, C, 2, 3)`` metres, world frame; radii ``self.capsule_radii``
+        ``(C,)``; ``self.capsule_bones (C,)`` the joint index that carries each one."""
+        transforms = self.bone_transforms(dofs)[..., self.capsule_bones, :, :]  # (..., C, 3, 4)
+        return np.einsum("...cxd,ced->...cex", transforms, self.capsule_local)
+
+    def rest_vertices(self) -> np.ndarray:
+        """Skin vertices in the skeleton's rest pose (all dofs zero), ``(V, 3)`` metres."""
+        return self.skin(np.zeros(self.skeleton.n_dofs))
+
+
+def _fit_capsules(body: Body, joints: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Capsules per part in bind space: PCA axis of the part's vertices, the 5-95 % span along
+    it and the median distance from it; torso and pelvis parts split into left and right."""
+    rest = body.bind_vertices
+    bones, local, radii = [], [], []
+    split_parts = {"root", "lowerback", "upperback", "thorax"}
+    skip_parts = {"lfingers", "rfingers", "lthumb", "rthumb", "lhipjoint", "rhipjoint", "ltoes", "rtoes"}
+    for column, name in enumerate(PART_NAMES):
+        if name in skip_parts:
+            continue
+        members = np.flatnonzero(body.part_labels == column)
+        groups = [members]
+        if name in split_parts:
+            groups = [members[rest[members, 0] >= 0.0], members[rest[members, 0] < 0.0]]
+        for group in groups:
+            if len(group) < 20:
+                continue
+            points = rest[group]
+            centre = points.mean(axis=0)
+            _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
+            axis = vt[0]
+            t = (points - centre) @ axis
+            radial = np.linalg.norm(points - centre - t[:, None] * axis, axis=1)
+            radius = float(np.median(radial))
+            lo, hi = np.percentile(t, [5.0, 95.0])
+            lo, hi = lo + radius, hi - radius
+            if hi < lo:
+                lo = hi = 0.5 * (lo + hi)
+            ends = np.stack([centre + lo * axis, centre + hi * axis])
+            bones.append(joints[column])
+            local.append(np.concatenate([ends, np.ones((2, 1))], axis=1))
+            radii.append(radius * body.girth_scale)
+    return np.asarray(bones, dtype=np.int64), np.asarray(local), np.asarray(radii)
