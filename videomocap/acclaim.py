@@ -471,7 +471,8 @@ def read_amc(path: str | Path) -> Amc:
             bad = next(v for v in values if not _is_float(v))
             raise FormatError(path, lineno, f"expected a number for {bone}, got {bad!r}") from None
         if not all(math.isfinite(x) for x in numbers):
-            raise FormatError(path, lineno, f"non-finite value for {bone}")
+            bad = next(v for v, x in zip(values, numbers, strict=True) if not math.isfinite(x))
+            raise FormatError(path, lineno, f"expected a finite number for {bone}, got {bad!r}")
         columns.extend(numbers)
     if not frames:
         raise FormatError(path, None, "no frames")
