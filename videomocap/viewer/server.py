@@ -203,8 +203,6 @@ _RANGE = re.compile(r"bytes=(\d*)-(\d*)$")
 
 
 def _handler(server: ViewerServer) -> type[BaseHTTPRequestHandler]:
-    allowed_hosts = {f"127.0.0.1:{server.port}", f"localhost:{server.port}"}
-
     class Handler(BaseHTTPRequestHandler):
         server_version = "videomocap-view"
         sys_version = ""
@@ -222,6 +220,7 @@ def _handler(server: ViewerServer) -> type[BaseHTTPRequestHandler]:
             path = self.path.split("?", 1)[0]
             route = server.routes.get(path)
             found = route() if route is not None else None
+            allowed_hosts = (f"127.0.0.1:{server.port}", f"localhost:{server.port}")
             if found is None or self.headers.get("Host") not in allowed_hosts:
                 self._send(HTTPStatus.NOT_FOUND, "text/plain; charset=utf-8", b"not found\n", body)
                 return

@@ -351,7 +351,8 @@
   }
 
   // Joint positions (J x 3, metres) of frame `f`: a joint's origin, end sites included.
-  // Rotation channels compose as written (the first outermost); position channels add to OFFSET.
+  // Rotation channels compose as written (the first outermost); a position channel replaces
+  // that coordinate of OFFSET (as videomocap.bvh reads it; its writer leaves the root OFFSET 0).
   function bvhPose(joints, values, f, unitM) {
     const width = joints.reduce((n, j) => n + j.channels.length, 0);
     let column = f * width;
@@ -363,7 +364,7 @@
       const angles = [];
       for (const c of j.channels) {
         const v = values[column++];
-        if (c.endsWith("position")) t["xyz".indexOf(c[0])] += v;
+        if (c.endsWith("position")) t["xyz".indexOf(c[0])] = v;
         else {
           axes.push(c[0].toUpperCase());
           angles.push((v * Math.PI) / 180);

@@ -49,13 +49,36 @@
   sun.shadow.bias = -0.0005;
   scene.add(sun, sun.target);
   const floor = new THREE.Group();
-  const grid = new THREE.GridHelper(40, 80, 0x9ca3af, 0xd1d5db);
+  const grid = floorGrid(30, 0.5);
   const shadowPlane = new THREE.Mesh(new THREE.PlaneGeometry(80, 80), new THREE.ShadowMaterial({ opacity: 0.28 }));
   shadowPlane.rotation.x = -Math.PI / 2;
   shadowPlane.receiveShadow = true;
   grid.position.y = 0.001;
   floor.add(shadowPlane, grid);
   scene.add(floor);
+
+  // A floor grid of short segments: a line that crosses the camera's near plane is dropped
+  // whole by some WebGL implementations (SwiftShader, i.e. headless Chromium), so no line is
+  // longer than one cell.
+  function floorGrid(size, step) {
+    const half = size / 2;
+    const n = Math.round(size / step);
+    const points = [];
+    const colours = [];
+    for (let i = 0; i <= n; i++) {
+      const k = -half + i * step;
+      const shade = Math.abs(k) < 1e-9 ? 0.55 : Math.abs(k % 1) < 1e-9 ? 0.72 : 0.84;
+      for (let j = 0; j < n; j++) {
+        const a = -half + j * step;
+        points.push(a, 0, k, a + step, 0, k, k, 0, a, k, 0, a + step);
+        for (let c = 0; c < 4; c++) colours.push(shade, shade, shade + 0.02);
+      }
+    }
+    const geometry = new THREE.BufferGeometry();
+    geometry.setAttribute("position", new THREE.BufferAttribute(new Float32Array(points), 3));
+    geometry.setAttribute("color", new THREE.BufferAttribute(new Float32Array(colours), 3));
+    return new THREE.LineSegments(geometry, new THREE.LineBasicMaterial({ vertexColors: true }));
+  }
 
   function resize() {
     const w = canvas.clientWidth || window.innerWidth;
@@ -209,13 +232,17 @@
 
   function setView(name) {
     const d = 1.4 * state.extent + 1.8;
-    const c = state.center;
+    let c = state.center;
     const offsets = {
-      front: [0, 0.25 * d, d],
-      side: [d, 0.25 * d, 0],
+      front: [0, 0.35 * d, d],
+      side: [d, 0.35 * d, 0],
       top: [0, d * 1.2, 1e-3],
     };
     if (!offsets[name]) throw new RangeError(`unknown view "${name}" (front, side, top)`);
+    if ($("follow").checked && state.views.length) {
+      const root = state.views[0].point(state.frame, 0);
+      if (!root.some(Number.isNaN)) c = new THREE.Vector3(root[0], state.center.y, root[2]);
+    }
     controls.target.copy(c);
     camera.position.set(c.x + offsets[name][0], c.y + offsets[name][1], c.z + offsets[name][2]);
     camera.lookAt(c);
@@ -244,20 +271,25 @@
     g.fillStyle = "rgba(234, 88, 12, 0.25)";
     g.strokeStyle = "#c2410c";
     g.lineWidth = 1;
-    g.beginPath();
-    let open = false;
-    for (let f = 0; f < T; f++) {
-      const x = T > 1 ? (f / (T - 1)) * w : 0;
-      const y = h - 2 - (e[f] / top) * (h - 4);
+    const x = (f) => (T > 1 ? (f / (T - 1)) * w : 0);
+    const y = (f) => h - 2 - (e[f] / top) * (h - 14);
+    // Runs of frames where both motions exist: filled under the curve, then outlined.
+    for (let f = 0; f < T; ) {
       if (Number.isNaN(e[f])) {
-        open = false;
+        f++;
         continue;
       }
-      if (open) g.lineTo(x, y);
-      else g.moveTo(x, y);
-      open = true;
+      const start = f;
+      g.beginPath();
+      g.moveTo(x(start), h);
+      for (; f < T && !Number.isNaN(e[f]); f++) g.lineTo(x(f), y(f));
+      g.lineTo(x(f - 1), h);
+      g.closePath();
+      g.fill();
+      g.beginPath();
+      for (let k = start; k < f; k++) (k === start ? g.moveTo : g.lineTo).call(g, x(k), y(k));
+      g.stroke();
     }
-    g.stroke();
     g.fillStyle = "#6b7280";
     g.font = "10px system-ui, sans-serif";
     g.fillText(`MPJPE max ${(top * 1000).toFixed(0)} mm`, 4, 11);
@@ -393,7 +425,7 @@
       name.textContent = m.name;
       const note = document.createElement("span");
       note.className = "note";
-      note.textContent = `${m.note}, ${m.frameCount} frames`;
+      note.textContent = `${m.note} · ${m.frameCount} frames`;
       $("legend").append(swatch, name, note);
     }
   }
@@ -500,11 +532,12 @@
   $("follow").addEventListener("change", () => (state.main ? (frameScene(), showFrame(state.frame)) : null));
   document.querySelectorAll("[data-view]").forEach((b) => b.addEventListener("click", () => setView(b.dataset.view)));
   window.addEventListener("keydown", (e) => {
-    if (e.target && (e.target.tagName === "SELECT" || e.target.tagName === "INPUT") && e.key !== " ") return;
+    if (e.target && e.target.tagName === "SELECT") return; // its own arrows pick a speed
     if (e.key === " ") {
       e.preventDefault();
       state.playing ? pause() : play();
-    } else if (e.key === "ArrowRight" || e.key === "ArrowLeft") {
+    } else if ((e.key === "ArrowRight" || e.key === "ArrowLeft") && state.main) {
+      e.preventDefault(); // also on the scrubber, whose own step would ignore Shift
       setFrame(state.frame + (e.key === "ArrowRight" ? 1 : -1) * (e.shiftKey ? 10 : 1));
     } else if (e.key === "1" || e.key === "2" || e.key === "3") {
       setView(["front", "side", "top"][Number(e.key) - 1]);
