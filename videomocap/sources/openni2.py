@@ -69,14 +69,21 @@ def list_openni2_devices() -> list[dict]:
     count = ctypes.c_int()
     c_api.oniGetDeviceList(ctypes.byref(devices), ctypes.byref(count))
     try:
-        return [{"uri": devices[i].uri.decode(errors="replace"),
-                 "name": devices[i].name.decode(errors="replace"),
-                 "vendor": devices[i].vendor.decode(errors="replace"),
-                 "usb_vendor_id": int(devices[i].usbVendorId),
-                 "usb_product_id": int(devices[i].usbProductId)} for i in range(count.value)]
+        found = [{"uri": devices[i].uri.decode(errors="replace"),
+                  "name": devices[i].name.decode(errors="replace"),
+                  "vendor": devices[i].vendor.decode(errors="replace"),
+                  "usb_vendor_id": int(devices[i].usbVendorId),
+                  "usb_product_id": int(devices[i].usbProductId)} for i in range(count.value)]
+        return [d for d in found if not _is_recording(d["uri"])]
     finally:
         c_api.oniReleaseDeviceList(devices)
         del openni2
+
+
+def _is_recording(uri: str | bytes) -> bool:
+    # libOpenNI2 keeps every .oni it has played in its device list, as a device.
+    text = os.fsdecode(uri)
+    return text.lower().endswith(".oni") or os.path.isfile(text)
 
 
 def _fov_intrinsics(stream, width: int, height: int) -> CameraIntrinsics | None:
@@ -356,7 +363,7 @@ class OpenNI2DeviceSource(_OpenNI2Source):
         super().__init__()
         openni2 = load_openni2()
         if uri is None:
-            uris = openni2.Device.enumerate_uris()
+            uris = [u for u in openni2.Device.enumerate_uris() if not _is_recording(u)]
             if not uris:
                 raise SourceError("openni2: no OpenNI2 device found (libOpenNI2 enumerated "
                                   "none: is the camera plugged in, powered, and readable by "
