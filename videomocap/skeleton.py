@@ -39,7 +39,8 @@ class Skeleton:
     Arrays (``J`` joints = bones + root, ``D`` dofs):
 
     - ``parents`` ``(J,)`` int, -1 for the root;
-    - ``directions`` ``(J, 3)`` unit rest directions, world frame; ``lengths`` ``(J,)`` metres;
+    - ``directions`` ``(J, 3)`` rest directions as the ASF gives them (unit to ~1e-7), world frame;
+      ``lengths`` ``(J,)`` metres;
     - ``axis_angles`` ``(J, 3)`` radians with ``axis_orders[j]`` (the ASF ``axis``), giving
       ``axes`` ``(J, 3, 3)`` = ``C_k``;
     - ``channels``: one ``(joint, channel)`` per dof column, channel in ``tx ty tz rx ry rz l``;
@@ -226,10 +227,11 @@ class Skeleton:
         for j, name in enumerate(order, start=1):
             bone = by_name[name]
             direction = np.asarray(bone.direction, dtype=np.float64)
-            norm = np.linalg.norm(direction)
-            if norm == 0 and bone.length > 0:
+            if not np.any(direction) and bone.length > 0:
                 raise FormatError(None, None, f"bone {name!r} has a zero direction")
-            directions[j] = direction / norm if norm > 0 else direction
+            # Used as the file gives it (unit to the file's precision, ~1e-7), as the spec's
+            # end = parent + R (length direction) and CMU-convention readers do.
+            directions[j] = direction
             lengths[j] = bone.length * unit
             axis_angles[j] = np.asarray(bone.axis) * angle
             axis_orders.append(bone.axis_order)
