@@ -460,7 +460,8 @@ class Body:
         vertices = shaped_vertices(shape, assets)
         split = {}
         for s in "lr":
-            radius, wrist = skeleton.lengths[skeleton.index(f"{s}radius")], skeleton.lengths[skeleton.index(f"{s}wrist")]
+            radius = skeleton.lengths[skeleton.index(f"{s}radius")]
+            wrist = skeleton.lengths[skeleton.index(f"{s}wrist")]
             split[s] = float(radius / max(radius + wrist, 1e-9))
         segments = _mesh_segments(assets, vertices, split)
         joints = [skeleton.index(name) for name in PART_NAMES]  # PART_NAMES column -> joint index

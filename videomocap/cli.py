@@ -319,3 +319,43 @@ def _add_record(subparsers: argparse._SubParsersAction) -> None:
         return 0
 
     p.set_defaults(func=run)
+
+
+@subcommand
+def _add_synth(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "synth",
+        help="render a CMU clip on a synthetic body (colour, depth, part labels + annotations)",
+        description="Render one ASF/AMC clip on a skinned MakeHuman body seen by a static webcam "
+        "(or a Kinect with --modality depth): image files, annotations.json (COCO keypoints + 3D, "
+        "camera and frame fields), optional H.264 mp4, depth as 16-bit PNGs + intrinsics.json.",
+    )
+    p.add_argument("--asf", required=True, help="skeleton (.asf or .asf.gz)")
+    p.add_argument("--amc", required=True, help="motion (.amc or .amc.gz)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--modality", default="rgb", help="comma-separated: rgb, depth, parts (default rgb)")
+    p.add_argument("--every", type=int, default=1, help="render every N-th frame (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="body, outfit, camera and noise seed")
+    p.add_argument("--video", action="store_true", help="also write rgb.mp4 (H.264)")
+    p.add_argument("--width", type=int, default=640, help="colour width (default 640)")
+    p.add_argument("--height", type=int, default=480, help="colour height (default 480)")
+    p.add_argument("--fps", type=float, help="clip frame rate (default: CMU's, from the subject)")
+    p.add_argument("--max-frames", type=int, help="stop after this many rendered frames")
+
+    def run(args: argparse.Namespace) -> int:
+        from videomocap.synth.clip import MODALITIES, synthesize_clip
+
+        modalities = tuple(m.strip() for m in args.modality.split(",") if m.strip())
+        if not modalities or set(modalities) - set(MODALITIES):
+            raise UsageError(f"--modality takes a comma-separated subset of {','.join(MODALITIES)}")
+        if args.every < 1 or args.width < 16 or args.height < 16:
+            raise UsageError("--every must be >= 1 and the image at least 16 x 16")
+        if args.video and "rgb" not in modalities:
+            raise UsageError("--video needs the rgb modality")
+        path = synthesize_clip(args.asf, args.amc, args.output, modalities=modalities, every=args.every,
+                               seed=args.seed, video=args.video, width=args.width, height=args.height,
+                               fps=args.fps, max_frames=args.max_frames)
+        print(f"wrote {path}")
+        return 0
+
+    p.set_defaults(func=run)
