@@ -14,7 +14,7 @@ What it gives (all metres, CMU world frame, Y up):
 
 * ``body.skin(dofs) -> (T, V, 3)`` the skin surface (13,380 vertices of the mesh's ``body``
   group; ``body.faces`` ``(F, 3)`` triangles), ``body.bone_transforms(dofs) -> (T, J, 3, 4)``;
-* ``body.landmarks(dofs) -> (T, 23, 3)`` the keypoints of DESIGN.md "Keypoints"
+* ``body.landmarks(dofs) -> (T, 24, 3)`` the keypoints of DESIGN.md "Keypoints"
   (``KEYPOINT_NAMES``), each defined once on the mesh (joint cubes, face and foot vertices);
 * ``body.capsules(dofs) -> (T, C, 2, 3)`` end points of a capsule proxy, radii
   ``body.capsule_radii (C,)`` and owners ``body.capsule_bones (C,)``, for fast depth fitting;
@@ -586,7 +586,7 @@ class Body:
         return cached
 
     def landmarks(self, dofs: np.ndarray) -> np.ndarray:
-        """The 23 keypoints ``(T, 23, 3)`` metres, world frame, in ``KEYPOINT_NAMES`` order."""
+        """The 24 keypoints ``(T, 24, 3)`` metres, world frame, in ``KEYPOINT_NAMES`` order."""
         transforms = self.bone_transforms(dofs)
         return np.einsum("...jcd,kjd->...kc", transforms, self.landmark_weights)
 

@@ -53,7 +53,7 @@ def clip_camera(rng: np.random.Generator, body: Body, motion: Motion, frames: np
                 width: int, height: int) -> cameras.Camera:
     """A static camera of ``kind`` that keeps the whole clip in view: placed by the sampler,
     then moved back along its viewing ray until every frame's keypoints fit the image."""
-    landmarks = body.landmarks(motion.dofs[frames])  # (T, 23, 3)
+    landmarks = body.landmarks(motion.dofs[frames])  # (T, 24, 3)
     centre = landmarks.reshape(-1, 3).mean(axis=0)
     camera = cameras.SAMPLERS[kind](rng, centre, width=width, height=height)
     points = landmarks.reshape(-1, 3)

@@ -1,6 +1,6 @@
 """One synthetic sample: a posed body seen by a camera, rendered, degraded and annotated.
 
-``truth(body, dofs, camera)`` gives the ground truth of one frame (23 keypoints and the ASF
+``truth(body, dofs, camera)`` gives the ground truth of one frame (24 keypoints and the ASF
 bone ends, world and camera frame, pixels); ``visibility`` marks keypoints visible (2),
 occluded (1, by the body itself or an occluder) or truncated (0, outside the image or behind
 the camera), COCO's convention; ``render_colour`` / ``render_depth`` make the images;
@@ -37,8 +37,8 @@ _TOLERANCE = np.array([KEYPOINT_DEPTH_TOLERANCE[name] for name in KEYPOINT_NAMES
 
 @dataclass(frozen=True)
 class FrameTruth:
-    """Ground truth of one frame: ``keypoints_world``/``keypoints_camera (23, 3)`` metres,
-    ``pixels (23, 2)``; ``joints_world``/``joints_camera (J, 3)`` the ASF bone ends (skeleton
+    """Ground truth of one frame: ``keypoints_world``/``keypoints_camera (24, 3)`` metres,
+    ``pixels (24, 2)``; ``joints_world``/``joints_camera (J, 3)`` the ASF bone ends (skeleton
     order; ``root`` its position)."""
 
     keypoints_world: np.ndarray
@@ -57,7 +57,7 @@ def truth(body: Body, dofs: np.ndarray, camera: Camera) -> FrameTruth:
 
 
 def visibility(frame: FrameTruth, camera: Camera, depth: np.ndarray, occluder: np.ndarray | None = None) -> np.ndarray:
-    """COCO visibility ``(23,) int``: 0 truncated (outside the image or behind the camera),
+    """COCO visibility ``(24,) int``: 0 truncated (outside the image or behind the camera),
     1 occluded (the rendered surface at the keypoint's pixel is nearer than the keypoint by
     more than its ``KEYPOINT_DEPTH_TOLERANCE``, or an occluder covers it), 2 visible.
     ``depth (H, W)`` is the clean body(+scene) render, NaN where empty."""
