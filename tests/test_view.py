@@ -121,7 +121,8 @@ BLUE = (235, 99, 37)  # the main skeleton, #2563eb in BGR
 ORANGE = (12, 88, 234)  # the compared one, #ea580c
 
 
-def assert_joints_equal(js: dict, names, positions: np.ndarray, tolerance: float = 1e-6) -> None:
+def assert_joints_equal(js: dict, names, positions: np.ndarray, tolerance: float = 1e-9) -> None:
+    """The page's joints equal Python's (the issue asks 1e-6 m; the two agree to ~1e-15)."""
     assert set(js) == set(names)
     error = max(float(np.abs(np.asarray(js[n]) - positions[j]).max()) for j, n in enumerate(names))
     assert error < tolerance, f"max |JS - Python| = {error} m"
@@ -526,3 +527,25 @@ def test_video_follows_the_timeline(page, tmp_path, served, cmu_dir):
         request = urllib.request.Request(server.url + "data/video.webm", headers={"Range": "bytes=10-19"})
         with urllib.request.urlopen(request) as response:
             assert response.status == 206 and response.read() == path.read_bytes()[10:20]
+
+
+def test_joints_json_keypoints_without_parents(page, tmp_path, cmu_dir):
+    # DESIGN.md's keypoint names, no "parents": the page draws its default keypoint bones.
+    names, world = python_fk(cmu_dir, CLIPS[0])
+    as_keypoints = {
+        "pelvis": "root", "left_hip": "lhipjoint", "right_hip": "rhipjoint", "left_knee": "lfemur",
+        "right_knee": "rfemur", "left_ankle": "ltibia", "right_ankle": "rtibia",
+        "left_shoulder": "lclavicle", "right_shoulder": "rclavicle", "left_elbow": "lhumerus",
+        "right_elbow": "rhumerus", "left_wrist": "lradius", "right_wrist": "rradius",
+        "neck": "lowerneck", "head_top": "head",
+    }
+    camera = world[:, [names.index(n) for n in as_keypoints.values()]] * np.array([1.0, -1.0, -1.0])
+    camera += np.array([0.0, 1.0, 3.0])
+    T = camera.shape[0]
+    track = JointsTrack(120.0, tuple(as_keypoints), np.arange(T), np.arange(T) / 120.0, camera)
+    write_joints_json(tmp_path / "keypoints.json", track)
+    with ViewerServer(load_source(tmp_path / "keypoints.json")) as server:
+        server.start()
+        open_viewer(page, server.url)
+        assert_joints_equal(page.evaluate("viewer.jointsAt(64)"), tuple(as_keypoints), camera[64])
+        assert colour_pixels(canvas_image(page), BLUE) > 300

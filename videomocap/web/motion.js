@@ -167,11 +167,14 @@
         };
       }
       const b = byName.get(name);
-      const norm = Math.hypot(...b.direction) || 1;
+      if (b.length > 0 && !b.direction.some((x) => x !== 0)) {
+        throw new FormatError(file, b.line, `bone "${name}" has a zero direction`);
+      }
       return {
         name,
         parent: parents[j],
-        direction: b.direction.map((x) => x / norm),
+        // As given, not renormalised (CMU's have 6 digits), as skeleton.py and the CMU viewer.
+        direction: b.direction,
         length: b.length * unitM,
         C: appliedInTurn(b.axisOrder, b.axis.map((a) => a * toRadians)),
         dof: b.dof,
