@@ -19,7 +19,9 @@ def _prepare(dofs: np.ndarray) -> np.ndarray:
     return _interpolate(dofs)
 
 
-def butterworth(dofs: np.ndarray, fps: float, cutoff_hz: float = 6.0, order: int = 4, *, causal: bool = False) -> np.ndarray:
+def butterworth(
+    dofs: np.ndarray, fps: float, cutoff_hz: float = 6.0, order: int = 4, *, causal: bool = False
+) -> np.ndarray:
     """Low-pass Butterworth per dof: zero-phase (``sosfiltfilt``) or ``causal`` (``sosfilt``).
 
     ``dofs`` ``(T, D)`` at ``fps``; ``cutoff_hz`` is the -3 dB frequency (6 Hz is the

@@ -273,8 +273,14 @@ class OnlineDenoiser:
         self._window = deque(maxlen=max(noise_window, 3))  # (features, weights) of recent frames
         self._noise = None
         self._state: tuple[np.ndarray, np.ndarray] | None = None  # mean (F, 2), cov (F, 3)
-        self._history: deque = deque(maxlen=self.lag + 1)  # (filtered mean, cov, predicted mean, cov)
-        self._references: deque = deque(maxlen=self.lag + 1)
+        # The first ``look`` frames of the lag serve the robust median, the rest the smoother.
+        self.look = min(4, self.lag)
+        self.smooth_lag = self.lag - self.look
+        self._pending: deque = deque(maxlen=2 * self.look + 1)
+        self._history: deque = deque(maxlen=self.smooth_lag + 1)  # (filtered mean, cov, predicted mean, cov)
+        self._references: deque = deque(maxlen=self.smooth_lag + 1)
+        self._ingested = 0
+        self._emitted = 0
         self._last_reference = np.zeros(skeleton.n_dofs)
         self._frames = 0
         self._basis_sq = self.bound.prior.basis**2
@@ -305,9 +311,30 @@ class OnlineDenoiser:
         self._last_reference = reference
         y = bound.features.features(reference)
         self._window.append((y, valid))
+        self._pending.append((y, valid, reference))
         self._frames += 1
+        if len(self._pending) <= self.look:
+            return None
+        return self._ingest(len(self._pending) - 1 - self.look)
+
+    def _ingest(self, position: int) -> np.ndarray | None:
+        """Filter pending frame ``position`` (robust weights from the pending window's median)."""
+        bound, groups = self.bound, self.groups
+        y, valid, reference = self._pending[position]
         noise_var = self._noise_var()
         P = bound.prior.n_pose
+        # Robust weights against the running median of the frames around this one (causal:
+        # only ``look`` frames ahead, inside the lag); a median keeps monotone motion exact.
+        window = np.asarray([f for f, _, _ in self._pending])
+        seen = np.asarray([w for _, w, _ in self._pending]) > 0
+        weights = valid.copy()
+        if len(window) >= 3:
+            medians = np.empty_like(y)
+            for g, sl in enumerate(groups.slices):
+                rows = window[seen[:, g], sl]
+                medians[sl] = np.median(rows, axis=0) if len(rows) >= 3 else y[sl]
+            r2 = groups.reduce_sq(y - medians) / (noise_var * groups.size)
+            weights = valid / (1.0 + r2 / ROBUST_SCALE**2)
         if self._state is None:
             # Start at the observation with a broad variance (the prior's, or 1 for the root).
             u0 = bound.to_coordinates(y)
@@ -321,15 +348,8 @@ class OnlineDenoiser:
             p00, p01, p11 = c[:, 0], c[:, 1], c[:, 2]
             cov = np.stack([4 * p00 - 4 * p01 + p11 + self.q, 2 * p00 - p01, p00], axis=1)
         predicted_mean, predicted_cov = mean, cov
-        # Robust gating of each group against the prediction, whose own variance counts:
-        # after a gap the prediction is loose and the first observations must pull it back.
         x_pred = bound.from_coordinates(mean[:, 0])
-        spread = np.empty(len(y))
-        spread[bound.pose] = self._basis_sq @ cov[:P, 0]
-        spread[bound.root] = cov[P:, 0]
-        spread = np.sqrt(groups.reduce_sq(np.sqrt(spread))) ** 2 / groups.size
-        r2 = groups.reduce_sq(y - x_pred) / ((noise_var + spread) * groups.size)
-        precision = valid / (1.0 + r2 / ROBUST_SCALE**2) / noise_var
+        precision = weights / noise_var
         shared = precision.copy()
         shared[1:-1] = precision[1:-1].max()
         ratio = np.divide(precision, shared, out=np.zeros_like(precision), where=shared > 0)
@@ -351,8 +371,10 @@ class OnlineDenoiser:
         self._state = (new_mean, new_cov)
         self._history.append((new_mean, new_cov, predicted_mean, predicted_cov))
         self._references.append(reference)
-        if len(self._history) <= self.lag:
+        self._ingested += 1
+        if len(self._history) <= self.smooth_lag:
             return None
+        self._emitted += 1
         return self._smoothed(0)
 
     def _smoothed(self, index: int) -> np.ndarray:
@@ -386,9 +408,16 @@ class OnlineDenoiser:
 
     def flush(self) -> list[np.ndarray]:
         """The clean dofs of the frames still held back (the last ``lag``), oldest first."""
-        n = len(self._history)
-        start = 1 if n > self.lag else 0
-        return [self._smoothed(i) for i in range(start, n)]
+        out = []
+        waiting = self._frames - self._ingested  # the newest ``waiting`` pending frames
+        for position in range(len(self._pending) - waiting, len(self._pending)):
+            frame = self._ingest(position)
+            if frame is not None:
+                out.append(frame)
+        first = len(self._history) - (self._ingested - self._emitted)
+        out.extend(self._smoothed(i) for i in range(first, len(self._history)))
+        self._emitted = self._ingested
+        return out
 
 
 def denoise_online(

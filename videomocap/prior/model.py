@@ -173,7 +173,9 @@ class MotionPrior:
         try:
             with np.load(path, allow_pickle=False) as data:
                 if int(data["format_version"]) != FORMAT_VERSION:
-                    raise FormatError(path, None, f"prior format {int(data['format_version'])}, expected {FORMAT_VERSION}")
+                    raise FormatError(
+                        path, None, f"prior format {int(data['format_version'])}, expected {FORMAT_VERSION}"
+                    )
                 prior = cls(
                     joints=tuple(str(j) for j in data["joints"]),
                     mean=data["mean"].astype(np.float64),
@@ -309,8 +311,10 @@ class BoundPrior:
         u = self.to_coordinates(feats)
         accel = u[:, 2:] - 2 * u[:, 1:-1] + u[:, :-2]
         inverse_q = 1.0 / self.accel_var(fps)
-        nll = nll + 0.5 * np.sum(accel * accel * inverse_q, axis=(1, 2)) + 0.5 * (dofs.shape[1] - 2) * float(
-            np.sum(np.log(2 * np.pi / inverse_q))
+        nll = (
+            nll
+            + 0.5 * np.sum(accel * accel * inverse_q, axis=(1, 2))
+            + 0.5 * (dofs.shape[1] - 2) * float(np.sum(np.log(2 * np.pi / inverse_q)))
         )
         if not gradient:
             return nll, None

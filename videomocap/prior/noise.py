@@ -42,8 +42,9 @@ def _rotation_columns(skeleton: Skeleton) -> np.ndarray:
     return np.array([c for c, (_, channel) in enumerate(skeleton.channels) if channel[0] == "r"])
 
 
-def gaussian(skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, std_deg: float = 5.0,
-             position_std_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+def gaussian(
+    skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, std_deg: float = 5.0, position_std_m: float = 0.01
+) -> tuple[np.ndarray, np.ndarray]:
     noisy = np.array(dofs, dtype=np.float64)
     cols = _rotation_columns(skeleton)
     noisy[:, cols] += rng.normal(0.0, np.radians(std_deg), (len(noisy), len(cols)))
@@ -52,8 +53,9 @@ def gaussian(skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, std
     return noisy, _confidence(skeleton, noisy)
 
 
-def ik_jitter(skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator,
-              std_m: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+def ik_jitter(
+    skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, std_m: float = 0.02
+) -> tuple[np.ndarray, np.ndarray]:
     """Jitter every bone end by ``N(0, std_m)`` per axis, then aim each bone at its jittered end."""
     dofs = np.asarray(dofs, dtype=np.float64)
     positions, rotations = fk(skeleton, dofs)
@@ -92,8 +94,9 @@ def _bursts(rng: np.random.Generator, T: int, rate: float, low: int, high: int) 
     return [(int(s), int(min(T, s + rng.integers(low, high + 1)))) for s in starts]
 
 
-def spikes(skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, rate: float = 0.01,
-           longest: int = 4) -> tuple[np.ndarray, np.ndarray]:
+def spikes(
+    skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, rate: float = 0.01, longest: int = 4
+) -> tuple[np.ndarray, np.ndarray]:
     """Bursts of 1..``longest`` frames: left/right limbs swapped, or one joint turned 90 degrees."""
     noisy = np.array(dofs, dtype=np.float64)
     pairs = [("left_leg", "right_leg"), ("left_arm", "right_arm")]
@@ -112,8 +115,9 @@ def spikes(skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, rate:
     return noisy, _confidence(skeleton, noisy)
 
 
-def dropped(skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, rate: float = 0.02,
-            longest: int = 12) -> tuple[np.ndarray, np.ndarray]:
+def dropped(
+    skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, rate: float = 0.02, longest: int = 12
+) -> tuple[np.ndarray, np.ndarray]:
     """Whole frames missing (NaN rows) in bursts of 1..``longest`` frames (about 10 % in all)."""
     noisy = np.array(dofs, dtype=np.float64)
     for start, stop in _bursts(rng, len(noisy), rate, 1, longest):
@@ -122,8 +126,14 @@ def dropped(skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, rate
     return noisy, _confidence(skeleton, noisy)
 
 
-def occluded(skeleton: Skeleton, dofs: np.ndarray, rng: np.random.Generator, rate: float = 0.005,
-             shortest: int = 10, longest: int = 60) -> tuple[np.ndarray, np.ndarray]:
+def occluded(
+    skeleton: Skeleton,
+    dofs: np.ndarray,
+    rng: np.random.Generator,
+    rate: float = 0.005,
+    shortest: int = 10,
+    longest: int = 60,
+) -> tuple[np.ndarray, np.ndarray]:
     """A limb (its dofs NaN) unseen for ``shortest..longest`` frames, bursts starting at ``rate``."""
     noisy = np.array(dofs, dtype=np.float64)
     names = list(LIMBS)
