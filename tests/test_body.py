@@ -45,7 +45,8 @@ def test_rigid_vertices_follow_the_asf_fk(clip, body):
             continue
         held = np.flatnonzero(body.dense_weights[:, j] > 1 - 1e-9)
         parent = skeleton.parents[j]
-        expected = np.einsum("tab,vb->tva", rotations[:, j], rest[held] - rest_positions[parent]) + positions[:, None, parent]
+        moved = np.einsum("tab,vb->tva", rotations[:, j], rest[held] - rest_positions[parent])
+        expected = moved + positions[:, None, parent]
         np.testing.assert_allclose(skinned[:, held], expected, atol=1e-9, err_msg=name)
         checked += len(held)
     assert checked > 3000
@@ -122,14 +123,16 @@ def test_landmarks_sit_where_design_says(clip, body):
     assert rest["head_top"][1] == max(p[1] for p in rest.values())
     assert rest["left_big_toe"][2] > rest["left_heel"][2] + 0.12
     assert rest["left_heel"][1] < rest["left_ankle"][1]
-    # DESIGN.md's table lists 24 names (its prose says 23): 17 COCO + neck, head_top, pelvis, 2 heels, 2 big toes
-    assert len(KEYPOINT_NAMES) == 24 and KEYPOINT_NAMES[:5] == ("nose", "left_eye", "right_eye", "left_ear", "right_ear")
+    # DESIGN.md's table lists 24 names (its prose says 23): COCO-17, neck, head_top, pelvis, heels, big toes
+    assert len(KEYPOINT_NAMES) == 24
+    assert KEYPOINT_NAMES[:5] == ("nose", "left_eye", "right_eye", "left_ear", "right_ear")
 
 
 def _distance_to_capsules(points, capsules, radii):
     a, b = capsules[:, 0], capsules[:, 1]
     ab = b - a
-    t = np.clip(np.einsum("pci,ci->pc", points[:, None] - a, ab) / np.maximum(np.einsum("ci,ci->c", ab, ab), 1e-12), 0, 1)
+    along = np.einsum("pci,ci->pc", points[:, None] - a, ab)
+    t = np.clip(along / np.maximum(np.einsum("ci,ci->c", ab, ab), 1e-12), 0, 1)
     nearest = a + t[..., None] * ab
     return np.linalg.norm(points[:, None] - nearest, axis=-1) - radii
 

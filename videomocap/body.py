@@ -12,8 +12,8 @@ forward kinematics exactly.
 
 What it gives (all metres, CMU world frame, Y up):
 
-* ``body.skin(dofs) -> (T, V, 3)`` the skin surface (13,380 vertices of the mesh's ``body``
-  group; ``body.faces`` ``(F, 3)`` triangles), ``body.bone_transforms(dofs) -> (T, J, 3, 4)``;
+* ``body.skin(dofs) -> (T, V, 3)`` the surface (the 13,380 vertices of the mesh's ``body``
+  group and the eyeballs; ``body.faces`` ``(F, 3)`` triangles), ``body.bone_transforms(dofs) -> (T, J, 3, 4)``;
 * ``body.landmarks(dofs) -> (T, 24, 3)`` the keypoints of DESIGN.md "Keypoints"
   (``KEYPOINT_NAMES``), each defined once on the mesh (joint cubes, face and foot vertices);
 * ``body.capsules(dofs) -> (T, C, 2, 3)`` end points of a capsule proxy, radii
@@ -47,7 +47,7 @@ KEYPOINT_NAMES: tuple[str, ...] = (
     "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
     "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
     "neck", "head_top", "pelvis", "left_heel", "right_heel", "left_big_toe", "right_big_toe",
-)  # DESIGN.md "Keypoints": COCO-17 order, then the six extra points
+)  # DESIGN.md "Keypoints": COCO-17 order, then the seven extra points (24 in all)
 
 # The 31 CMU ASF bones: the body-part labels of the renders (label i = PART_NAMES[i]).
 PART_NAMES: tuple[str, ...] = (
@@ -62,6 +62,10 @@ PART_NAMES: tuple[str, ...] = (
 FREE_BONES = frozenset({"head", "ltoes", "rtoes", "lhand", "rhand", "lfingers", "rfingers", "lthumb", "rthumb"})
 
 N_BODY_VERTICES = 13380  # vertices 0..13379 are the skin (group "body"); the rest are helpers
+# The rendered surface: the skin plus the eyeballs (helper-l-eye, helper-r-eye), which fill
+# the skin's eye holes; every other helper (tongue, joint cubes, tights, hair...) stays hidden.
+SURFACE_GROUPS = ("body", "helper-l-eye", "helper-r-eye")
+SURFACE_VERTICES = np.r_[0:N_BODY_VERTICES, 14598:14742]
 N_INFLUENCES = 4
 
 # Keypoint tolerance (metres) behind the visible surface before a point counts as occluded:
@@ -99,7 +103,7 @@ class MeshAssets:
 
     vertices: np.ndarray  # (19158, 3) float64 metres
     uvs: np.ndarray  # (U, 2) float64
-    faces: np.ndarray  # (F, 3) int: body-group triangles, vertex indices
+    faces: np.ndarray  # (F, 3) int: triangles of SURFACE_GROUPS, mesh vertex indices
     face_uvs: np.ndarray  # (F, 3) int: uv indices of the same corners
     groups: dict[str, np.ndarray]  # group name -> vertex indices (joint cubes: 8 each)
     rig_weights: dict[str, np.ndarray]  # rig bone -> (N, 2) [vertex, weight]
@@ -133,7 +137,7 @@ def load_assets(root: str | None = None) -> MeshAssets:
             v = [int(c[0]) - 1 for c in corners]
             t = [int(c[1]) - 1 if len(c) > 1 and c[1] else 0 for c in corners]
             groups[group].update(v)
-            if group == "body":
+            if group in SURFACE_GROUPS:
                 for i in range(1, len(v) - 1):  # fan the quads into triangles
                     faces.append([v[0], v[i], v[i + 1]])
                     face_uvs.append([t[0], t[i], t[i + 1]])
@@ -419,7 +423,8 @@ class Body:
 
     * ``bind_vertices (V, 3)``: the skin vertices in the mesh's own A-pose (what the bone
       transforms act on), ``bind_normals (V, 3)``;
-    * ``faces (F, 3)`` int triangles over the V = 13,380 skin vertices; ``face_uvs (F, 3)`` into
+    * ``faces (F, 3)`` int triangles over the V = 13,524 surface vertices (``SURFACE_VERTICES``
+      of the mesh: the skin, then the eyeballs); ``face_uvs (F, 3)`` into
       ``uvs (U, 2)`` (texture coordinates, v up);
     * ``influences (V, 4)`` int indices into ``skeleton.names`` and ``influence_weights (V, 4)``
       (summing to 1); ``part_labels (V,)`` int index into ``PART_NAMES``;
@@ -493,7 +498,7 @@ class Body:
             segment_vectors[j] = linear @ vector
 
         dense = _asf_weights(assets, vertices, split)
-        skin_dense = dense[:N_BODY_VERTICES]
+        skin_dense = dense[SURFACE_VERTICES]
         columns, top = _top_influences(skin_dense)
         influences = np.asarray(joints, dtype=np.int32)[columns]
         part_labels = np.argmax(skin_dense, axis=1)
@@ -513,8 +518,11 @@ class Body:
                     landmark_weights[k, joints[col], :3] += c * w * vertices[vertex]
                     landmark_weights[k, joints[col], 3] += c * w
 
-        skin_vertices = vertices[:N_BODY_VERTICES]
-        normals = _vertex_normals(skin_vertices, assets.faces)
+        skin_vertices = vertices[SURFACE_VERTICES]
+        remap = np.full(len(vertices), -1, dtype=np.int64)
+        remap[SURFACE_VERTICES] = np.arange(len(SURFACE_VERTICES))
+        faces = remap[assets.faces]
+        normals = _vertex_normals(skin_vertices, faces)
         # position along each vertex's part segment, 0 at its start, 1 at its end (for garments)
         starts = np.array([segments[name][0] for name in PART_NAMES])
         vectors = np.array([segments[name][1] - segments[name][0] for name in PART_NAMES])
@@ -524,7 +532,7 @@ class Body:
 
         body = cls(
             skeleton=skeleton, shape=shape, bind_vertices=skin_vertices, bind_normals=normals,
-            faces=assets.faces, face_uvs=assets.face_uvs, uvs=assets.uvs, influences=influences,
+            faces=faces, face_uvs=assets.face_uvs, uvs=assets.uvs, influences=influences,
             influence_weights=top, part_labels=part_labels, bind=bind, segment_vectors=segment_vectors,
             landmark_weights=landmark_weights, capsule_bones=np.zeros(0, dtype=np.int64),
             capsule_local=np.zeros((0, 2, 4)), capsule_radii=np.zeros(0), girth_scale=girth,

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from videomocap.body import PART_NAMES, Body
+from videomocap.body import N_BODY_VERTICES, PART_NAMES, Body
 from videomocap.synth.cameras import Camera
 
 BACKGROUND_LABEL = 255
@@ -98,7 +98,8 @@ void main() {
         else if (pat.x > 2.5) t = 0.5 * hash(floor(v_bind / pat.y));
         base = mix(colour_a[g], colour_b[g], t);
     }
-    if (hair_on > 0.5 && v_scalp > 0.5) base = hair_colour * (0.85 + 0.3 * hash(floor(v_bind * 300.0)));
+    if (v_scalp > 1.5) base = v_scalp > 2.5 ? vec3(0.12, 0.08, 0.05) : vec3(0.85, 0.83, 0.8);  // iris, sclera
+    else if (hair_on > 0.5 && v_scalp > 0.5) base = hair_colour * (0.85 + 0.3 * hash(floor(v_bind * 300.0)));
     vec3 n = normalize(v_normal);
     if (!gl_FrontFacing) n = -n;
     float lambert = max(dot(n, light_dir), 0.0);
@@ -177,8 +178,20 @@ def body_vertex_table(body: Body) -> tuple[np.ndarray, np.ndarray]:
     table[:, 12:16] = body.influence_weights[v]
     table[:, 16] = body.part_labels[v]
     table[:, 17] = body.bone_along[v]
-    table[:, 18] = body_scalp_mask(body)[v]
+    table[:, 18] = body_scalp_mask(body)[v] + 2.0 * _eye_material(body)[v]
     return table, inverse.reshape(-1, 3).astype(np.int32)
+
+
+def _eye_material(body: Body) -> np.ndarray:
+    """``(V,)`` 0 off the eyes, 1 sclera, 1.5 iris (the front cap of each eyeball)."""
+    eye = np.arange(len(body.bind_vertices)) >= N_BODY_VERTICES
+    out = eye.astype(np.float64)
+    for side in (1.0, -1.0):
+        ball = eye & (np.sign(body.bind_vertices[:, 0]) == side)
+        if ball.any():
+            front = body.bind_vertices[ball, 2].max()
+            out[ball & (body.bind_vertices[:, 2] > front - 0.004)] = 1.5
+    return out
 
 
 def body_scalp_mask(body: Body) -> np.ndarray:
@@ -188,7 +201,7 @@ def body_scalp_mask(body: Body) -> np.ndarray:
         return cached
     head = PART_NAMES.index("head")
     v = body.bind_vertices
-    on_head = body.part_labels == head
+    on_head = (body.part_labels == head) & (np.arange(len(v)) < N_BODY_VERTICES)
     if not on_head.any():
         return np.zeros(len(v))
     hv = v[on_head]
