@@ -523,10 +523,21 @@ def test_video_follows_the_timeline(page, tmp_path, served, cmu_dir):
             page.wait_for_function(
                 f"Math.abs(document.getElementById('video').currentTime - {frame / 60}) < 0.02"
             )
+        # Playing runs the motion on past the end of the shorter video (4 s of 20 s).
+        page.evaluate("viewer.setFrame(200); viewer.play()")
+        page.wait_for_function("viewer.frame() > 270", timeout=10_000)
+        page.evaluate("viewer.pause()")
+        assert page.evaluate("document.getElementById('video').paused")
         # Range requests, so that the browser can seek.
         request = urllib.request.Request(server.url + "data/video.webm", headers={"Range": "bytes=10-19"})
         with urllib.request.urlopen(request) as response:
             assert response.status == 206 and response.read() == path.read_bytes()[10:20]
+    # The exported file carries the video inside it, and still seeks with the timeline.
+    out = export_html(tmp_path / "report.html", load_source(amc, asf=asf), video=path)
+    open_viewer(page, out.as_uri())
+    page.wait_for_function("document.getElementById('video').readyState >= 1")
+    page.evaluate("viewer.setFrame(90)")
+    page.wait_for_function("Math.abs(document.getElementById('video').currentTime - 1.5) < 0.02")
 
 
 def test_joints_json_keypoints_without_parents(page, tmp_path, cmu_dir):

@@ -383,9 +383,13 @@
     if (state.playing && m) {
       const duration = motionTime(m.frameCount - 1) + 1 / m.fps;
       let t;
-      if (videoActive() && !video.paused) t = video.currentTime;
-      else t = state.timeStart + ((now - state.clockStart) / 1000) * state.speed;
-      if (t >= duration || (videoActive() && video.ended)) {
+      // The video leads while it plays; past its end (a shorter video) the clock goes on.
+      if (videoActive() && !video.paused && !video.ended) {
+        t = video.currentTime;
+        state.timeStart = t;
+        state.clockStart = now;
+      } else t = state.timeStart + ((now - state.clockStart) / 1000) * state.speed;
+      if (t >= duration) {
         t = 0; // loop
         state.timeStart = 0;
         state.clockStart = now;
