@@ -10,6 +10,7 @@ the ``playwright`` package the browser tests skip, except under ``CI=true``, whe
 
 from __future__ import annotations
 
+import gzip
 import http.client
 import json
 import os
@@ -228,8 +229,15 @@ def test_load_source_errors(tmp_path, cmu_dir):
     bad = tmp_path / "bad.bvh"
     bad.write_text("HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3 Xrotation Yrotation Zrotation\n}\n"
                    "MOTION\nFrames: 2\nFrame Time: 0.1\n0 0 0\n0 0\n")
-    with pytest.raises(FormatError, match="expected 3 values"):
+    with pytest.raises(FormatError, match="bad.bvh.*expected 2 frames x 3 values"):
         load_source(bad)
+    packed = tmp_path / "bad.bvh.gz"
+    packed.write_bytes(gzip.compress(bad.read_bytes()))
+    with pytest.raises(FormatError, match="bad.bvh.gz.*expected 2 frames x 3 values"):
+        load_source(packed)
+    good = tmp_path / "tiny.bvh.gz"
+    good.write_bytes(gzip.compress(TINY_BVH.encode()))
+    assert load_source(good).frame_count == 2 and load_source(good).fps == pytest.approx(25)
     broken = tmp_path / "joints.json"
     broken.write_text('{"fps": 30, "joint_names": ["a"], "frames": [{"joints": {"b": [0, 0, 0]}}]}')
     with pytest.raises(FormatError, match="'b' is not in joint_names"):

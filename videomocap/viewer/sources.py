@@ -10,6 +10,7 @@ computes the joint positions itself, the same way for served, exported and dropp
 from __future__ import annotations
 
 import gzip
+import tempfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,9 +88,9 @@ def load_source(path: str | Path, asf: str | Path | None = None, fps: float | No
         return ViewSource(kind, name, path, int(motion.dofs.shape[0]), float(motion.fps), payload)
     text = read_text(path)
     if kind == "bvh":
-        frames, frame_time = check_bvh(text, path)
+        bvh = _read_bvh(path, text)
         payload = {"kind": kind, "name": name, "text": text}
-        return ViewSource(kind, name, path, frames, 1.0 / frame_time, payload)
+        return ViewSource(kind, name, path, int(bvh.values.shape[0]), bvh.fps, payload)
     from videomocap.viewer.joints_json import read_joints_json
 
     track = read_joints_json(path)
@@ -97,59 +98,17 @@ def load_source(path: str | Path, asf: str | Path | None = None, fps: float | No
     return ViewSource(kind, name, path, len(track.timestamps), track.fps, payload)
 
 
-def check_bvh(text: str, path: str | Path) -> tuple[int, float]:
-    """``(frames, frame_time_s)`` of a BVH text after checking its structure and value count.
+def _read_bvh(path: Path, text: str):
+    """``bvh.read_bvh`` of ``path``, whose (gunzipped) ``text`` is given; errors name ``path``."""
+    from videomocap.bvh import read_bvh
 
-    A minimal reader (the page does the kinematics): hierarchy braces, ``CHANNELS`` counts,
-    ``Frames:``, ``Frame Time:`` and one row of numbers per frame. ``FormatError`` otherwise.
-    """
-    lines = text.splitlines()
-    channels, depth, motion_line = 0, 0, None
-    if not lines or lines[0].strip().upper() != "HIERARCHY":
-        raise FormatError(path, 1, "expected HIERARCHY on the first line")
-    for number, line in enumerate(lines[1:], start=2):
-        tokens = line.split()
-        if not tokens:
-            continue
-        word = tokens[0].upper()
-        if word == "MOTION":
-            motion_line = number
-            break
-        if word == "{":
-            depth += 1
-        elif word == "}":
-            depth -= 1
-        elif word == "CHANNELS":
-            try:
-                count = int(tokens[1])
-            except (IndexError, ValueError):
-                raise FormatError(path, number, "CHANNELS needs a count") from None
-            if len(tokens) != count + 2:
-                raise FormatError(path, number, f"CHANNELS {count} lists {len(tokens) - 2} names")
-            channels += count
-        elif word not in ("ROOT", "JOINT", "END", "OFFSET"):
-            raise FormatError(path, number, f"unexpected {tokens[0]!r} in the hierarchy")
-    if motion_line is None or depth != 0:
-        raise FormatError(path, None, "unbalanced braces or no MOTION section")
-    header = [(n, lines[n - 1].split()) for n in (motion_line + 1, motion_line + 2) if n <= len(lines)]
-    if len(header) != 2 or header[0][1][:1] != ["Frames:"] or header[1][1][:2] != ["Frame", "Time:"]:
-        raise FormatError(path, motion_line + 1, "expected 'Frames: N' and 'Frame Time: T'")
-    try:
-        frames = int(header[0][1][1])
-        frame_time = float(header[1][1][2])
-    except (IndexError, ValueError):
-        raise FormatError(path, motion_line + 1, "bad 'Frames:' or 'Frame Time:' value") from None
-    if frames < 1 or not frame_time > 0:
-        raise FormatError(path, motion_line + 1, f"need Frames >= 1 and Frame Time > 0, got {frames}, {frame_time}")
-    rows = [(n, line.split()) for n, line in enumerate(lines[motion_line + 2 :], start=motion_line + 3)]
-    rows = [(n, tokens) for n, tokens in rows if tokens]
-    if len(rows) != frames:
-        raise FormatError(path, None, f"Frames: {frames} but {len(rows)} rows of values")
-    for n, tokens in rows:
-        if len(tokens) != channels:
-            raise FormatError(path, n, f"expected {channels} values, got {len(tokens)}")
+    with path.open("rb") as file:
+        if file.read(2) != b"\x1f\x8b":
+            return read_bvh(path)
+    with tempfile.TemporaryDirectory() as folder:  # a .bvh.gz: read_bvh reads plain text
+        plain = Path(folder) / path.name[: -len(".gz")]
+        plain.write_text(text, encoding="latin-1")
         try:
-            [float(t) for t in tokens]
-        except ValueError:
-            raise FormatError(path, n, "expected numbers") from None
-    return frames, frame_time
+            return read_bvh(plain)
+        except FormatError as error:
+            raise FormatError(path, error.line, error.reason) from None
