@@ -353,6 +353,35 @@ def test_scrubbing(page, served):
     assert page.evaluate("viewer.frame()") == frame - 9
 
 
+
+def test_orbit_zoom_and_views_move_the_camera(page, served):
+    open_viewer(page, served.url)
+
+    def camera():
+        return page.evaluate("viewer.camera()")
+
+    front = camera()
+    page.mouse.move(480, 300)
+    page.mouse.down()
+    page.mouse.move(600, 260, steps=5)  # orbit
+    page.mouse.up()
+    orbited = camera()
+    assert np.linalg.norm(np.subtract(orbited["position"], front["position"])) > 0.5
+    np.testing.assert_allclose(orbited["target"], front["target"], atol=1e-9)  # orbit keeps the target
+    page.mouse.wheel(0, -600)  # zoom in
+    page.wait_for_timeout(100)
+    zoomed = camera()
+    distance = lambda c: np.linalg.norm(np.subtract(c["position"], c["target"]))  # noqa: E731
+    assert distance(zoomed) < distance(orbited) - 0.1
+    page.click("[data-view=side]")
+    side = camera()
+    offset = np.subtract(side["position"], side["target"])
+    assert abs(offset[0]) > 1 and abs(offset[2]) < 1e-6  # looking along -x
+    page.click("[data-view=top]")
+    top = np.subtract(camera()["position"], camera()["target"])
+    assert top[1] > 1 and np.hypot(top[0], top[2]) < 1e-2
+
+
 def test_compare_draws_both_with_mpjpe(page, cmu_dir):
     names, a = python_fk(cmu_dir, "09/09_03.amc.gz")
     _, b = python_fk(cmu_dir, "09/09_02.amc.gz")

@@ -604,6 +604,7 @@
       const e = state.mpjpe[checkFrame(m, n)];
       return Number.isNaN(e) ? null : e;
     },
+    camera: () => ({ position: camera.position.toArray(), target: controls.target.toArray() }),
     loadFiles,
     lastDrop: null,
   };
