@@ -8,7 +8,7 @@ Runtime needs numpy and scipy only. ``load_default()`` reads the shipped ``model
 
 from __future__ import annotations
 
-from videomocap.prior.denoise import DenoiseSettings, OnlineDenoiser, denoise, denoise_dofs, denoise_online
+from videomocap.prior.denoiser import DenoiseSettings, OnlineDenoiser, denoise, denoise_dofs, denoise_online
 from videomocap.prior.features import FeatureMap
 from videomocap.prior.model import (
     BoundPrior,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import butter, sosfilt, sosfiltfilt
 
-from videomocap.prior.denoise import _interpolate
+from videomocap.prior.denoiser import _interpolate
 
 
 def _prepare(dofs: np.ndarray) -> np.ndarray:

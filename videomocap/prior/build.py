@@ -14,6 +14,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from videomocap.prior.model import CMU_JOINTS, MotionPrior, PriorStatistics, clip_statistics
 from videomocap.skeleton import default_fps, find_asf, load_amc, load_asf
 
@@ -80,9 +82,123 @@ def sum_statistics(
 
 def build_prior(folder: str | Path, split: str | None = "train", **options) -> tuple[MotionPrior, PriorStatistics]:
     """``(prior, statistics)`` from the clips of ``folder`` (see ``list_clips``)."""
-    per_subject = sum_statistics(list_clips(folder, split))
+    total = sum_all(sum_statistics(list_clips(folder, split)))
+    return MotionPrior.from_statistics(total, **options), total
+
+
+def gaussian_nll(prior: MotionPrior, stats: PriorStatistics) -> float:
+    """Mean pose NLL per frame of the frames summed in ``stats`` under ``prior`` (from sums alone)."""
+    P = prior.n_pose
+    pose = slice(6, 6 + P)
+    n = stats.n
+    mean = prior.mean
+    scatter = (
+        stats.sum_xx[pose, pose]
+        - np.outer(stats.sum_x[pose], mean)
+        - np.outer(mean, stats.sum_x[pose])
+        + n * np.outer(mean, mean)
+    )
+    precision = (prior.basis / prior.var) @ prior.basis.T
+    return float(0.5 * np.sum(precision * scatter) / n + 0.5 * np.sum(np.log(2 * np.pi * prior.var)))
+
+
+def leave_one_subject_out_nll(per_subject: dict[str, PriorStatistics], **options) -> float:
+    """Frame-weighted mean NLL of each subject under the prior built without it."""
+    total = sum_all(per_subject)
+    weighted, frames = 0.0, 0
+    for stats in per_subject.values():
+        prior = MotionPrior.from_statistics(total - stats, **options)
+        weighted += gaussian_nll(prior, stats) * stats.n
+        frames += stats.n
+    return weighted / frames
+
+
+def sum_all(per_subject: dict[str, PriorStatistics]) -> PriorStatistics:
     total = None
     for stats in per_subject.values():
         total = stats if total is None else total + stats
-    assert total is not None
-    return MotionPrior.from_statistics(total, **options), total
+    if total is None:
+        raise ValueError("no statistics to sum")
+    return total
+
+
+CMU_LICENCE = (
+    "Built from the CMU Graphics Lab Motion Capture Database (http://mocap.cs.cmu.edu): "
+    '"This data is free for use in research projects. You may include this data in commercially-sold '
+    'products, but you may not resell this data directly, even in converted form." '
+    "The data used in this project was obtained from mocap.cs.cmu.edu. "
+    "The database was created with funding from NSF EIA-0196217."
+)
+
+
+def write_sidecar(model_path: str | Path, stats: PriorStatistics, command: str, extra: dict | None = None) -> Path:
+    """Write ``NAME.json`` beside ``model_path``: clips, frames, command, sha256, licence (atomic)."""
+    import json
+    import os
+    import tempfile
+
+    from videomocap.prior.model import sha256
+
+    model_path = Path(model_path)
+    sidecar = model_path.with_suffix(".json")
+    info = {
+        "name": model_path.stem,
+        "what": "videomocap motion prior: Gaussian pose prior over 6D local bone rotations and "
+        "white-acceleration dynamics in its principal coordinates (videomocap/prior/model.py)",
+        "file": model_path.name,
+        "sha256": sha256(model_path),
+        "format": "npz, allow_pickle=False: joints (names), mean (P,), basis (P, P), var (P,), "
+        "accel_var (P + 9,) at 120 fps, limit_std; P = 6 * (joints - 1)",
+        "input": "features of a pose: 6D (first two columns) of each joint's local rotation "
+        "C M C^T, root global; root position / leg length (videomocap/prior/features.py)",
+        "command": command,
+        "seed": 0,
+        "frames_used": int(stats.n),
+        "clips": [{"clip": name, "frames": int(frames)} for name, frames in stats.clips],
+        "licence": CMU_LICENCE,
+    }
+    if extra:
+        info.update(extra)
+    fd, tmp = tempfile.mkstemp(dir=sidecar.parent, prefix=sidecar.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as handle:
+        json.dump(info, handle, indent=1)
+        handle.write("\n")
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, sidecar)
+    return sidecar
+
+
+VAR_FLOORS = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
+
+
+def build_and_save(
+    folder: str | Path,
+    output: str | Path,
+    *,
+    split: str | None = "train",
+    command: str = "",
+    progress: Callable[[Clip], None] | None = None,
+    extra: dict | None = None,
+) -> tuple[MotionPrior, PriorStatistics, dict]:
+    """Build from ``folder``, choose the variance floor by leave-one-subject-out NLL, save + sidecar.
+
+    Returns ``(prior, statistics, selection)`` with ``selection`` the floors tried and their
+    held-out NLL (recorded in the sidecar).
+    """
+    per_subject = sum_statistics(list_clips(folder, split), progress=progress)
+    total = sum_all(per_subject)
+    if len(per_subject) > 1:
+        scores = {floor: leave_one_subject_out_nll(per_subject, var_floor=floor) for floor in VAR_FLOORS}
+        floor = min(scores, key=scores.get)
+    else:
+        scores, floor = {}, 1e-3
+    prior = MotionPrior.from_statistics(total, var_floor=floor)
+    prior.save(output)
+    selection = {
+        "var_floor": floor,
+        "loso_nll_per_frame_by_var_floor": {f"{f:g}": round(v, 3) for f, v in scores.items()},
+        "subjects": sorted(per_subject),
+        "split": split,
+    }
+    write_sidecar(output, total, command, {"selection": selection, **(extra or {})})
+    return prior, total, selection

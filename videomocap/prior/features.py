@@ -18,16 +18,10 @@ from functools import cached_property
 
 import numpy as np
 
-from videomocap.rotations import axis_rotation, matrix_to_6d, sixd_to_matrix
+from videomocap.rotations import axis_rotation, euler_to_matrix, sixd_to_matrix
 from videomocap.skeleton import Skeleton, dofs_from_local_rotations, root_positions
 
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
-# so(3) generators G_i with d/dt R_i(t) = G_i R_i(t).
-_GENERATORS = np.zeros((3, 3, 3))
-for _i in range(3):
-    _j, _k = (_i + 1) % 3, (_i + 2) % 3
-    _GENERATORS[_i, _k, _j] = 1.0
-    _GENERATORS[_i, _j, _k] = -1.0
 
 
 def leg_length(skeleton: Skeleton) -> float:
@@ -96,54 +90,77 @@ class FeatureMap:
     def _root_feature(self, dofs: np.ndarray) -> np.ndarray:
         return root_positions(self.skeleton, dofs) / self.leg
 
+    @cached_property
+    def _groups(self) -> tuple[tuple[str, np.ndarray, np.ndarray, np.ndarray], ...]:
+        """Per rotation order: (order, member positions, dof columns (n, k), 6D map (n, 9, 6)).
+
+        The 6D of ``L = C M C^T`` is linear in ``M``: ``sixd = vec(M) @ A`` with
+        ``A[a * 3 + b, c * 3 + r] = C[r, a] C[c, b]`` (6D = column 0, then column 1).
+        """
+        by_order: dict[str, list[int]] = {}
+        for n, order in enumerate(self.orders):
+            by_order.setdefault(order, []).append(n)
+        out = []
+        for order, members in by_order.items():
+            c = self.skeleton.axes[[self.joints[n] for n in members]]
+            linear = np.einsum("nra,ncb->nabcr", c, c[:, :2]).reshape(len(members), 9, 6)
+            columns = np.stack([self.columns[n] for n in members])
+            out.append((order, np.array(members), columns, linear))
+        return tuple(out)
+
+    def _rotation_view(self, array: np.ndarray) -> np.ndarray:
+        """``(..., F)`` -> a ``(..., n_joints, 6)`` view of the rotation features."""
+        return array[..., : self.n_rotation_features].reshape(array.shape[:-1] + (len(self.joints), 6))
+
     def features(self, dofs: np.ndarray) -> np.ndarray:
         """``(..., D)`` dofs (radians, metres) to ``(..., F)`` features."""
-        dofs = self._check(dofs)
-        out = np.empty(dofs.shape[:-1] + (self.n_features,))
-        axes = self.skeleton.axes
-        for n, (j, order, cols) in enumerate(zip(self.joints, self.orders, self.columns, strict=True)):
-            m = _euler(dofs[..., cols], order)
-            local = axes[j] @ m @ axes[j].T
-            out[..., 6 * n : 6 * n + 6] = matrix_to_6d(local)
-        out[..., -3:] = self._root_feature(dofs)
-        return out
+        return self._evaluate(self._check(dofs), jacobian=False)[0]
 
     def features_and_jacobian(self, dofs: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-        """Features ``(..., F)`` and per-joint Jacobian blocks ``(..., 6, k_n)`` (d feature / d dof).
+        """Features ``(..., F)`` and Jacobian blocks (d feature / d dof) for ``pullback``.
 
-        The root-position features have the constant Jacobian ``1 / leg`` on the t channels.
+        One block ``(..., n, 6, k)`` per group of joints sharing a rotation order (``n``
+        joints of ``k`` dofs); the root-position features have the constant Jacobian
+        ``1 / leg`` on the t channels.
         """
-        dofs = self._check(dofs)
-        out = np.empty(dofs.shape[:-1] + (self.n_features,))
+        return self._evaluate(self._check(dofs), jacobian=True)
+
+    def _evaluate(self, dofs: np.ndarray, jacobian: bool) -> tuple[np.ndarray, list[np.ndarray]]:
+        batch = dofs.shape[:-1]
+        flat = dofs.reshape(-1, dofs.shape[-1])
+        B = len(flat)
+        out = np.empty((B, self.n_features))
+        rotation_out = self._rotation_view(out)
         blocks = []
-        axes = self.skeleton.axes
-        for n, (j, order, cols) in enumerate(zip(self.joints, self.orders, self.columns, strict=True)):
-            angles = dofs[..., cols]
-            # M = R_n ... R_1; dM/dt_i = M [P_i^T e_i]x with P_i = R_i ... R_1.
-            partial = None
-            dms = []
-            for i, axis in enumerate(order):
-                r = axis_rotation(axis, angles[..., i])
-                partial = r if partial is None else r @ partial
-                dms.append((partial, _AXIS[axis]))
-            m = partial
-            c = axes[j]
-            local = c @ m @ c.T
-            out[..., 6 * n : 6 * n + 6] = matrix_to_6d(local)
-            block = np.empty(dofs.shape[:-1] + (6, len(order)))
-            for i, (p, a) in enumerate(dms):
-                # M P^T G_a P: the generator expressed after the rotations applied so far.
-                dm = m @ np.swapaxes(p, -1, -2) @ _GENERATORS[a] @ p
-                block[..., i] = matrix_to_6d(c @ dm @ c.T)
-            blocks.append(block)
-        out[..., -3:] = self._root_feature(dofs)
-        return out, blocks
+        for order, members, columns, linear in self._groups:
+            n, k = columns.shape
+            angles = np.moveaxis(flat[:, columns], 1, 0)  # (n, B, k)
+            m = euler_to_matrix(angles, order)  # (n, B, 3, 3)
+            if jacobian:
+                stack = np.empty((n, B, k + 1, 3, 3))
+                stack[:, :, 0] = m
+                for i in range(k):
+                    stack[:, :, i + 1] = _derivative(m, angles, order, i)
+            else:
+                stack = m[:, :, None]
+            S = k + 1 if jacobian else 1
+            sixd = np.matmul(stack.reshape(n, B * S, 9), linear).reshape(n, B, S, 6)
+            rotation_out[:, members, :] = np.moveaxis(sixd[:, :, 0], 0, 1)
+            if jacobian:
+                blocks.append(np.moveaxis(sixd[:, :, 1:], 0, 1).swapaxes(-1, -2))  # (B, n, 6, k)
+        out[:, -3:] = self._root_feature(flat)
+        out = out.reshape(batch + (self.n_features,))
+        return out, [block.reshape(batch + block.shape[1:]) for block in blocks]
 
     def pullback(self, gradient: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
         """Chain rule: ``(..., F)`` gradient w.r.t. features -> ``(..., D)`` gradient w.r.t. dofs."""
+        gradient = np.asarray(gradient, dtype=np.float64)
         out = np.zeros(gradient.shape[:-1] + (self.skeleton.n_dofs,))
-        for n, (cols, block) in enumerate(zip(self.columns, blocks, strict=True)):
-            out[..., cols] += np.einsum("...f,...fk->...k", gradient[..., 6 * n : 6 * n + 6], block)
+        rotation_gradient = self._rotation_view(gradient)
+        for (_, members, columns, _), block in zip(self._groups, blocks, strict=True):
+            g = rotation_gradient[..., members, :]  # (..., n, 6)
+            contribution = np.einsum("...nf,...nfk->...nk", g, block)
+            out[..., columns.ravel()] += contribution.reshape(contribution.shape[:-2] + (-1,))
         for axis, c in enumerate(self.translation_columns):
             if c >= 0:
                 out[..., c] += gradient[..., self.n_rotation_features + axis] / self.leg
@@ -186,11 +203,29 @@ class FeatureMap:
         return dofs
 
 
-def _euler(angles: np.ndarray, order: str) -> np.ndarray:
-    out = None
-    for i, axis in enumerate(order):
-        r = axis_rotation(axis, angles[..., i])
-        out = r if out is None else r @ out
+def _derivative(m: np.ndarray, angles: np.ndarray, order: str, i: int) -> np.ndarray:
+    """``dM / d angles[..., i]`` for ``M = R_k ... R_1`` (``(..., 3, 3)``), without products.
+
+    With ``G_a = [e_a]x``: the first axis gives ``M G_a``, the last ``G_a M``, the middle of
+    three ``[R_3 e_2]x M`` (the generator carried through the last rotation).
+    """
+    a = _AXIS[order[i]]
+    b, c = (a + 1) % 3, (a + 2) % 3
+    out = np.zeros_like(m)
+    if i == 0:
+        # M [e_a]x: columns (e_a x e_j): b -> M[:, c], c -> -M[:, b].
+        out[..., :, b] = m[..., :, c]
+        out[..., :, c] = -m[..., :, b]
+    elif i == len(order) - 1:
+        # [e_a]x M: rows b -> -M[c, :], c -> M[b, :].
+        out[..., b, :] = -m[..., c, :]
+        out[..., c, :] = m[..., b, :]
+    else:
+        v = axis_rotation(order[-1], angles[..., -1])[..., :, a]  # R_3 e_a
+        # [v]x M, column by column: v x M[:, j].
+        out[..., 0, :] = v[..., 1, None] * m[..., 2, :] - v[..., 2, None] * m[..., 1, :]
+        out[..., 1, :] = v[..., 2, None] * m[..., 0, :] - v[..., 0, None] * m[..., 2, :]
+        out[..., 2, :] = v[..., 0, None] * m[..., 1, :] - v[..., 1, None] * m[..., 0, :]
     return out
 
 

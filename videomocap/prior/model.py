@@ -160,6 +160,7 @@ class MotionPrior:
         os.close(fd)
         try:
             np.savez_compressed(tmp, **arrays)
+            os.chmod(tmp, 0o644)
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -232,6 +233,8 @@ class BoundPrior:
         self.root = np.r_[0:6, 6 + P : 9 + P]
         self.pose_var = np.r_[prior.var, np.full(9, np.inf)]
         self._inverse_var = 1.0 / prior.var
+        # The pose precision V diag(1 / var) V^T: one product per call instead of two.
+        self._precision = (prior.basis * self._inverse_var) @ prior.basis.T
         self._const = 0.5 * float(np.sum(np.log(2 * np.pi * prior.var)))
         limits = skeleton.limits
         self._limited = np.flatnonzero(np.isfinite(limits).any(axis=1))
@@ -276,14 +279,15 @@ class BoundPrior:
             feats, blocks = self.features.features_and_jacobian(dofs)
         else:
             feats, blocks = self.features.features(dofs), None
-        z = (feats[..., self.pose] - self.prior.mean) @ self.prior.basis
-        nll = 0.5 * np.sum(z * z * self._inverse_var, axis=-1) + self._const
+        deviation = feats[..., self.pose] - self.prior.mean
+        scaled = deviation @ self._precision
+        nll = 0.5 * np.sum(deviation * scaled, axis=-1) + self._const
         penalty, limit_grad = self._limit_penalty(dofs)
         nll = nll + penalty
         if not gradient:
             return nll, None
         grad_features = np.zeros(feats.shape)
-        grad_features[..., self.pose] = (z * self._inverse_var) @ self.prior.basis.T
+        grad_features[..., self.pose] = scaled
         grad = self.features.pullback(grad_features, blocks)
         grad[..., self._limited] += limit_grad
         return nll, grad
