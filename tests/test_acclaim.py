@@ -195,7 +195,9 @@ def test_spec_variants_key_order_subsets_units_and_masses(tmp_path):
     assert skeleton.channels[:6] == ((0, "rz"), (0, "ry"), (0, "rx"), (0, "tx"), (0, "ty"), (0, "tz"))
     assert skeleton.n_dofs == 6 + 2 + 4
     # Radians stay radians; a :RADIANS AMC reads as given.
-    (tmp_path / "m.amc").write_text(":FULLY-SPECIFIED\n:RADIANS\n1\nroot 0.1 0 0 1 2 3\nspine 0.5 -0.25\nslider 0 0 0 0.5\n")
+    (tmp_path / "m.amc").write_text(
+        ":FULLY-SPECIFIED\n:RADIANS\n1\nroot 0.1 0 0 1 2 3\nspine 0.5 -0.25\nslider 0 0 0 0.5\n"
+    )
     amc = acclaim.read_amc(tmp_path / "m.amc")
     assert not amc.degrees
     motion = Motion.from_amc(skeleton, amc)
@@ -305,7 +307,7 @@ _SHORT_AMC = None
 def _fuzz_sources() -> tuple[list[str], list[str]]:
     if CMU.exists():
         asf = text_of(CMU / "07" / "07.asf.gz").splitlines()
-        amc = text_of(CMU / "07" / "07_01.amc.gz").splitlines()[:3 + 29 * 4]
+        amc = text_of(CMU / "07" / "07_01.amc.gz").splitlines()[: 3 + 29 * 4]
     else:
         asf, amc = SPEC_ASF.splitlines(), ":DEGREES\n1\nroot 1 2 3 4 5 6\n2\nroot 1 2 3 4 5 6".splitlines()
     return asf, amc
@@ -317,9 +319,32 @@ mutation = st.one_of(
     st.tuples(st.just("delete"), st.integers(0, 10**6)),
     st.tuples(st.just("duplicate"), st.integers(0, 10**6)),
     st.tuples(st.just("swap"), st.integers(0, 10**6), st.integers(0, 10**6)),
-    st.tuples(st.just("token"), st.integers(0, 10**6), st.integers(0, 10), st.sampled_from(
-        ["", "(", ")", "-", "1e999", "nan", "inf", "XYZ", "begin", "end", ":root", "(1", "2)", "lfemur", "0x1", "é", "1.5.2"]
-    )),
+    st.tuples(
+        st.just("token"),
+        st.integers(0, 10**6),
+        st.integers(0, 10),
+        st.sampled_from(
+            [
+                "",
+                "(",
+                ")",
+                "-",
+                "1e999",
+                "nan",
+                "inf",
+                "XYZ",
+                "begin",
+                "end",
+                ":root",
+                "(1",
+                "2)",
+                "lfemur",
+                "0x1",
+                "é",
+                "1.5.2",
+            ]
+        ),
+    ),
     st.tuples(st.just("truncate"), st.integers(0, 10**7)),
     st.tuples(st.just("insert"), st.integers(0, 10**6), st.text(max_size=20)),
 )

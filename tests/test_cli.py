@@ -61,14 +61,32 @@ def test_render_and_export_on_every_clip(tmp_path, cmu_dir):
 def test_render_animation_through_the_cli(tmp_path, cmu_dir):
     out = tmp_path / "walk.mp4"
     clip = CMU / "07" / "07_01.amc.gz"
-    assert main(["render", "--amc", str(clip), "--asf", str(CMU / "07" / "07.asf.gz"), "-o", str(out),
-                 "--view", "side", "--size", "320x240"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "--amc",
+                str(clip),
+                "--asf",
+                str(CMU / "07" / "07.asf.gz"),
+                "-o",
+                str(out),
+                "--view",
+                "side",
+                "--size",
+                "320x240",
+            ]
+        )
+        == 0
+    )
     assert out.stat().st_size > 10_000
 
 
 def test_errors_are_one_line_with_exit_codes(tmp_path):
     def run(*args):
-        result = subprocess.run([sys.executable, "-m", "videomocap", *args], capture_output=True, text=True, cwd=tmp_path)
+        result = subprocess.run(
+            [sys.executable, "-m", "videomocap", *args], capture_output=True, text=True, cwd=tmp_path
+        )
         return result.returncode, result.stderr.strip()
 
     code, err = run("info", "missing.amc")
@@ -82,8 +100,8 @@ def test_errors_are_one_line_with_exit_codes(tmp_path):
     assert code == 2 and "required" in err
     code, _ = run()
     assert code == 2
-    code, out = subprocess.run([sys.executable, "-m", "videomocap", "--help"], capture_output=True, text=True).returncode, ""
-    assert code == 0
+    help_run = subprocess.run([sys.executable, "-m", "videomocap", "--help"], capture_output=True, text=True)
+    assert help_run.returncode == 0 and "render" in help_run.stdout
 
 
 def test_demo_input_is_bundled_and_runs(tmp_path):
@@ -91,4 +109,17 @@ def test_demo_input_is_bundled_and_runs(tmp_path):
     assert (data / "07.asf.gz").exists() and (data / "07_01.amc.gz").exists()
     out = tmp_path / "demo.png"
     assert main(["render", "--asf", str(data / "07.asf.gz"), "--amc", str(data / "07_01.amc.gz"), "-o", str(out)]) == 0
-    assert main(["export", "--asf", str(data / "07.asf.gz"), "--amc", str(data / "07_01.amc.gz"), "-o", str(tmp_path / "d.bvh")]) == 0
+    assert (
+        main(
+            [
+                "export",
+                "--asf",
+                str(data / "07.asf.gz"),
+                "--amc",
+                str(data / "07_01.amc.gz"),
+                "-o",
+                str(tmp_path / "d.bvh"),
+            ]
+        )
+        == 0
+    )

@@ -78,7 +78,9 @@ def test_fk_matches_the_spec_and_bones_keep_their_length(path, tmp_path, cmu_dir
     back_positions, back_rotations = fk(skeleton, again)
     np.testing.assert_allclose(back_positions, metres, atol=1e-9)
     np.testing.assert_allclose(back_rotations, rotations, atol=1e-9)
-    local = dofs_from_local_rotations(skeleton, local_rotations(skeleton, motion.dofs), root_positions(skeleton, motion.dofs))
+    local = dofs_from_local_rotations(
+        skeleton, local_rotations(skeleton, motion.dofs), root_positions(skeleton, motion.dofs)
+    )
     np.testing.assert_allclose(forward_kinematics(skeleton, local), metres, atol=1e-9)
 
 
@@ -92,8 +94,10 @@ def acclaim_text_copy(asf_path, tmp_path):
 @needs_cmu
 def test_feet_are_near_the_floor_in_walking_clips(cmu_dir):
     flat_walks = [
-        path for path, text in descriptions().items()
-        if "walk" in text.lower() and not any(w in text.lower() for w in ("uneven", "stair", "ladder", "climb", "up"))
+        path
+        for path, text in descriptions().items()
+        if "walk" in text.lower()
+        and not any(w in text.lower() for w in ("uneven", "stair", "ladder", "climb", "up"))
         and path.endswith(".amc.gz")
     ]
     assert len(flat_walks) >= 30
@@ -185,13 +189,18 @@ def test_rescale_and_retarget(walk, tmp_path):
     source_rotations = global_rotations(skeleton, walk.dofs)
     target_rotations = global_rotations(other, onto.dofs)
     for name in ("lfemur", "rhumerus", "thorax", "head", "root"):
-        assert geodesic_angle(source_rotations[:, skeleton.index(name)], target_rotations[:, other.index(name)]).max() < 1e-6
+        assert (
+            geodesic_angle(source_rotations[:, skeleton.index(name)], target_rotations[:, other.index(name)]).max()
+            < 1e-6
+        )
     knee = geodesic_angle(source_rotations[:, skeleton.index("ltibia")], target_rotations[:, other.index("ltibia")])
     assert np.median(knee) < np.radians(3)  # one dof: the closest rotation its axis allows
     leg_ratio = (other.rest_positions()[0, 1] - other.rest_positions()[:, 1].min()) / (
         skeleton.rest_positions()[0, 1] - skeleton.rest_positions()[:, 1].min()
     )
-    np.testing.assert_allclose(root_positions(other, onto.dofs), root_positions(skeleton, walk.dofs) * leg_ratio, atol=1e-9)
+    np.testing.assert_allclose(
+        root_positions(other, onto.dofs), root_positions(skeleton, walk.dofs) * leg_ratio, atol=1e-9
+    )
 
 
 def test_skeleton_and_motion_file_round_trips(walk, tmp_path):

@@ -18,7 +18,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-VIEWS = {"front": (0.0, 8.0), "side": (90.0, 8.0), "back": (180.0, 8.0), "top": (0.0, 85.0), "perspective": (35.0, 18.0)}
+VIEWS = {
+    "front": (0.0, 8.0),
+    "side": (90.0, 8.0),
+    "back": (180.0, 8.0),
+    "top": (0.0, 85.0),
+    "perspective": (35.0, 18.0),
+}
 LEFT, RIGHT, CENTRE = (70, 130, 255), (255, 80, 70), (230, 230, 230)
 BACKGROUND = (28, 30, 36)
 
@@ -66,7 +72,10 @@ class Camera:
         z = cam[..., 2]
         safe = np.where(z > 1e-6, z, 1e-6)
         uv = np.stack(
-            [self.focal * cam[..., 0] / safe + (self.width - 1) / 2, self.focal * cam[..., 1] / safe + (self.height - 1) / 2],
+            [
+                self.focal * cam[..., 0] / safe + (self.width - 1) / 2,
+                self.focal * cam[..., 1] / safe + (self.height - 1) / 2,
+            ],
             axis=-1,
         )
         return uv, z
@@ -178,7 +187,9 @@ class SkeletonPainter:
         uv, z = camera.project(joints)
         for j in range(len(self.parents)):
             if z[j] > 0.05:
-                cv2.circle(image, (int(round(uv[j, 0])), int(round(uv[j, 1]))), thick + 1, (250, 250, 250), -1, cv2.LINE_AA)
+                cv2.circle(
+                    image, (int(round(uv[j, 0])), int(round(uv[j, 1]))), thick + 1, (250, 250, 250), -1, cv2.LINE_AA
+                )
         if label:
             cv2.putText(image, label, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (220, 220, 220), 1, cv2.LINE_AA)
         return image
@@ -242,7 +253,9 @@ def render_positions(
     return out
 
 
-def _iterate(painter: SkeletonPainter, frames: np.ndarray, fps: float, progress: bool, name: str) -> Iterator[np.ndarray]:
+def _iterate(
+    painter: SkeletonPainter, frames: np.ndarray, fps: float, progress: bool, name: str
+) -> Iterator[np.ndarray]:
     from tqdm import tqdm
 
     for t in tqdm(frames, desc=f"render {name}", unit="frame", disable=not progress, leave=False):
@@ -255,7 +268,12 @@ def write_mp4(path: str | Path, images: Iterator[np.ndarray], size: tuple[int, i
 
     width, height = size
     writer = imageio_ffmpeg.write_frames(
-        str(path), (width, height), fps=fps, codec="libx264", pix_fmt_out="yuv420p", macro_block_size=2,
+        str(path),
+        (width, height),
+        fps=fps,
+        codec="libx264",
+        pix_fmt_out="yuv420p",
+        macro_block_size=2,
         output_params=["-movflags", "+faststart", "-f", "mp4"],
     )
     writer.send(None)
@@ -281,8 +299,8 @@ def _contact_sheet(painter: SkeletonPainter, n_frames: int, fps: float, count: i
     sheet = np.zeros((rows * painter.height, columns * painter.width, 3), np.uint8)
     for n, t in enumerate(picks):
         r, c = divmod(n, columns)
-        sheet[r * painter.height : (r + 1) * painter.height, c * painter.width : (c + 1) * painter.width] = painter.draw(
-            int(t), f"frame {t + 1}  {t / fps:.2f} s"
+        sheet[r * painter.height : (r + 1) * painter.height, c * painter.width : (c + 1) * painter.width] = (
+            painter.draw(int(t), f"frame {t + 1}  {t / fps:.2f} s")
         )
     if not cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6]):
         raise OSError(f"could not write {path}")

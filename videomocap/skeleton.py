@@ -137,6 +137,14 @@ class Skeleton:
         return tuple(plan)
 
     @cached_property
+    def _levels(self) -> tuple[np.ndarray, ...]:
+        """Joint indices by depth in the tree (root excluded), shallowest first."""
+        depth = np.zeros(self.n_joints, dtype=np.int64)
+        for j in range(1, self.n_joints):
+            depth[j] = depth[self.parents[j]] + 1
+        return tuple(np.flatnonzero(depth == d) for d in range(1, int(depth.max()) + 1))
+
+    @cached_property
     def _rotation_groups(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Rotation order -> (joints ``(n,)``, dof columns ``(n, len(order))``)."""
         groups: dict[str, tuple[list[int], list[list[int]]]] = {}
@@ -468,41 +476,50 @@ def local_rotations(skeleton: Skeleton, dofs: np.ndarray) -> np.ndarray:
 
 
 def _walk(skeleton: Skeleton, dofs: np.ndarray, want_positions: bool) -> tuple[np.ndarray, np.ndarray | None]:
-    """The kinematic walk, joint-major inside (contiguous per joint), batch-first outside."""
+    """The kinematic walk, joint-major inside, batch-first outside.
+
+    Joints are processed a tree level at a time (about 10 levels for CMU's 31 joints), each
+    level one batched product over its joints and frames, so a single frame costs little more
+    Python than a thousand.
+    """
     dofs = _check_dofs(skeleton, dofs)
     batch = dofs.shape[:-1]
     flat = dofs.reshape(-1, skeleton.n_dofs)
-    B = flat.shape[0]
-    rotations = _joint_major_local(skeleton, flat)  # becomes global in place, parents first
-    positions = np.empty((skeleton.n_joints, B, 3)) if want_positions else None
-    for j, (_, _, translation, length_column) in enumerate(skeleton._plan):
-        parent = skeleton.parents[j]
-        if parent < 0:
-            if positions is not None:
-                positions[j] = skeleton.root_position
-                for column, axis in translation:
-                    positions[j, :, axis] += flat[:, column]
-            continue
-        rotation = np.matmul(rotations[parent], rotations[j], out=rotations[j])
-        if positions is None:
-            continue
-        offset = skeleton.offsets[j]
-        if length_column is not None:
-            offset = offset + flat[:, length_column, None] * skeleton.directions[j]
-        if translation:
-            # Bone translation dofs move the bone in its own axis frame: R_k C_k t.
-            t = np.zeros((B, 3))
-            for column, axis in translation:
-                t[:, axis] = flat[:, column]
-            offset = offset + t @ skeleton.axes[j].T
-        if offset.ndim == 1:
-            positions[j] = positions[parent] + rotation @ offset
-        else:
-            positions[j] = positions[parent] + (rotation @ offset[..., None])[..., 0]
+    rotations = _joint_major_local(skeleton, flat)  # becomes global in place, level by level
+    positions = None
+    if want_positions:
+        positions = np.empty((skeleton.n_joints, flat.shape[0], 3))
+        positions[0] = root_positions(skeleton, flat)
+        offsets = _joint_major_offsets(skeleton, flat)
+    for level in skeleton._levels:
+        parents = skeleton.parents[level]
+        rotations[level] = rotations[parents] @ rotations[level]
+        if positions is not None:
+            positions[level] = positions[parents] + (rotations[level] @ offsets[level][..., None])[..., 0]
     return (
         _batch_last(rotations, batch),
         None if positions is None else _batch_last(positions, batch),
     )
+
+
+def _joint_major_offsets(skeleton: Skeleton, flat: np.ndarray) -> np.ndarray:
+    """Bone vectors in each bone's rest frame: ``(J, 1, 3)``, or ``(J, B, 3)`` with t/l dofs."""
+    plan = skeleton._plan
+    if not any(translation or length for j, (_, _, translation, length) in enumerate(plan) if j > 0):
+        return skeleton.offsets[:, None, :]
+    offsets = np.repeat(skeleton.offsets[:, None, :], flat.shape[0], axis=1)
+    for j, (_, _, translation, length_column) in enumerate(plan):
+        if j == 0:
+            continue
+        if length_column is not None:
+            offsets[j] += flat[:, length_column, None] * skeleton.directions[j]
+        if translation:
+            # Bone translation dofs move the bone in its own axis frame: R_k C_k t.
+            t = np.zeros((flat.shape[0], 3))
+            for column, axis in translation:
+                t[:, axis] = flat[:, column]
+            offsets[j] += t @ skeleton.axes[j].T
+    return offsets
 
 
 def global_rotations(skeleton: Skeleton, dofs: np.ndarray) -> np.ndarray:
