@@ -258,13 +258,18 @@ def test_joints_json_round_trip(tmp_path):
     assert "b" not in json.loads((tmp_path / "j.json").read_text())["frames"][2]["joints"]
 
 
-def test_cli_serves_until_ctrl_c(cmu_dir):
+def test_cli_serves_until_ctrl_c(cmu_dir, tmp_path):
     asf, amc = clip(cmu_dir, CLIPS[0])
+    # --open goes through Python's webbrowser, which runs $BROWSER: here, a recorder of the URL.
+    opened = tmp_path / "opened.txt"
+    recorder = f"import sys; open({str(opened)!r}, 'w').write(sys.argv[1])"
+    env = dict(os.environ, BROWSER=f'{sys.executable} -c "{recorder}" %s')
     process = subprocess.Popen(
-        [sys.executable, "-m", "videomocap", "view", str(amc), "--asf", str(asf)],
+        [sys.executable, "-m", "videomocap", "view", str(amc), "--asf", str(asf), "--open"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        env=env,
     )
     try:
         line = process.stdout.readline()
@@ -280,6 +285,7 @@ def test_cli_serves_until_ctrl_c(cmu_dir):
             process.wait()
     assert process.returncode == 0, stderr
     assert "stopped" in stderr and "Traceback" not in stderr
+    assert opened.read_text() == url
 
 
 def test_cli_export_and_errors(tmp_path, cmu_dir, capsys):
