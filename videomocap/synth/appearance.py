@@ -22,6 +22,7 @@ from videomocap.synth.render import Appearance
 SKIN, TOP, BOTTOM, SHOES = 0, 1, 2, 3
 
 
+@lru_cache(maxsize=8)
 def _images(folder: Path, pattern: str) -> tuple[Path, ...]:
     files = tuple(sorted(folder.glob(pattern)))
     if not files:

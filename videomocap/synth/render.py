@@ -167,10 +167,8 @@ def body_vertex_table(body: Body) -> tuple[np.ndarray, np.ndarray]:
     """GL vertex data for a body, split at UV seams: ``(N, 19) float32`` rows
     (pos 3, normal 3, uv 2, bones 4 (as int32 bits), weights 4, part, along, scalp) and
     triangle indices ``(F, 3) int32``."""
-    corners = np.stack([body.faces.ravel(), body.face_uvs.ravel()], axis=1)
-    unique, inverse = np.unique(corners, axis=0, return_inverse=True)
-    v, t = unique[:, 0], unique[:, 1]
-    table = np.zeros((len(unique), 19), dtype=np.float32)
+    v, t, triangles = _seams(body.faces, body.face_uvs)
+    table = np.zeros((len(v), 19), dtype=np.float32)
     table[:, 0:3] = body.bind_vertices[v]
     table[:, 3:6] = body.bind_normals[v]
     table[:, 6:8] = body.uvs[t]
@@ -179,7 +177,24 @@ def body_vertex_table(body: Body) -> tuple[np.ndarray, np.ndarray]:
     table[:, 16] = body.part_labels[v]
     table[:, 17] = body.bone_along[v]
     table[:, 18] = body_scalp_mask(body)[v] + 2.0 * _eye_material(body)[v]
-    return table, inverse.reshape(-1, 3).astype(np.int32)
+    return table, triangles
+
+
+_SEAM_CACHE: list[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
+
+
+def _seams(faces: np.ndarray, face_uvs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split vertices at UV seams: (vertex index (N,), uv index (N,), triangles (F, 3) int32)
+    for unique (vertex, uv) corners; cached, since every body shares the mesh topology."""
+    for f, t, result in _SEAM_CACHE:
+        if f.shape == faces.shape and np.array_equal(f, faces) and np.array_equal(t, face_uvs):
+            return result
+    key = faces.ravel().astype(np.int64) * (int(face_uvs.max()) + 1) + face_uvs.ravel()
+    unique, inverse = np.unique(key, return_inverse=True)
+    result = (unique // (int(face_uvs.max()) + 1), unique % (int(face_uvs.max()) + 1),
+              inverse.reshape(-1, 3).astype(np.int32))
+    _SEAM_CACHE[:] = [(faces.copy(), face_uvs.copy(), result)]
+    return result
 
 
 def _eye_material(body: Body) -> np.ndarray:
@@ -242,6 +257,8 @@ class Appearance:
 class Renderer:
     """A headless GL context (EGL) that renders bodies; make one per process and reuse it."""
 
+    MAX_BODIES = 16
+
     def __init__(self, threads: int | None = None) -> None:
         import moderngl
 
@@ -252,7 +269,7 @@ class Renderer:
         self._programs: dict[int, object] = {}
         self._scene_program = self.ctx.program(vertex_shader=_SCENE_VS, fragment_shader=_SCENE_FS)
         self._targets: dict[tuple[int, int], tuple] = {}
-        self._body_key: int | None = None
+        self._bodies: dict[int, tuple] = {}
         self._body_vao = None
         self._skins: dict[int, object] = {}
 
@@ -275,26 +292,28 @@ class Renderer:
         return self._targets[key][0]
 
     def set_body(self, body: Body) -> None:
-        """Upload ``body``'s vertex data (done again only when the body changes)."""
-        if self._body_key == id(body) and self._body_vao is not None:
-            return
-        table, triangles = body_vertex_table(body)
-        program = self._program(body.skeleton.n_joints)
-        if self._body_vao is not None:
-            self._body_vao.release()
-            self._vbo.release()
-            self._ibo.release()
-        self._vbo = self.ctx.buffer(table.tobytes())
-        self._ibo = self.ctx.buffer(triangles.tobytes())
-        self._body_vao = self.ctx.vertex_array(
-            program,
-            [(self._vbo, "3f 3f 2f 4i 4f 1f 1f 1f", "in_pos", "in_normal", "in_uv", "in_bones",
-              "in_weights", "in_part", "in_along", "in_scalp")],
-            self._ibo,
-        )
-        self._body_key = id(body)
-        self._body_program = program
-        self._body_ref = body  # keep it alive while its id is the cache key
+        """Make ``body`` the one drawn; its vertex data is uploaded once and kept for the last
+        ``MAX_BODIES`` bodies."""
+        key = id(body)
+        if key in self._bodies:
+            self._bodies[key] = self._bodies.pop(key)  # most recently used last
+        else:
+            table, triangles = body_vertex_table(body)
+            program = self._program(body.skeleton.n_joints)
+            vbo = self.ctx.buffer(table.tobytes())
+            ibo = self.ctx.buffer(triangles.tobytes())
+            vao = self.ctx.vertex_array(
+                program,
+                [(vbo, "3f 3f 2f 4i 4f 1f 1f 1f", "in_pos", "in_normal", "in_uv", "in_bones",
+                  "in_weights", "in_part", "in_along", "in_scalp")],
+                ibo,
+            )
+            self._bodies[key] = (vao, vbo, ibo, program, body)  # body kept alive: its id is the key
+            while len(self._bodies) > self.MAX_BODIES:
+                old = self._bodies.pop(next(iter(self._bodies)))
+                for resource in old[:3]:
+                    resource.release()
+        self._body_vao, _, _, self._body_program, _ = self._bodies[key]
 
     def _skin_texture(self, image: np.ndarray):
         key = id(image)
