@@ -359,3 +359,82 @@ def _add_synth(subparsers: argparse._SubParsersAction) -> None:
         return 0
 
     p.set_defaults(func=run)
+
+
+@subcommand
+def _add_prior(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "prior",
+        help="build the motion prior, denoise a motion with it, or sample from it",
+        description="The motion prior from CMU clips (videomocap.prior).",
+    )
+    actions = parser.add_subparsers(dest="action", metavar="ACTION")
+    build = actions.add_parser("build", help="build a prior from a folder of ASF/AMC clips")
+    build.add_argument("clips", metavar="CLIPS_DIR", help="folder of clips (manifest.tsv's split column if present)")
+    build.add_argument("-o", "--output", required=True, metavar="FILE", help="prior file to write (.npz)")
+    build.add_argument("--split", default="train", help="manifest split to use (default train; 'all' for every clip)")
+    denoise = actions.add_parser("denoise", help="denoise a noisy AMC into a clean one")
+    denoise.add_argument("--asf", help="skeleton (default: the ASF beside the AMC)")
+    denoise.add_argument("--amc", required=True, help="noisy motion (.amc, .amc.gz)")
+    denoise.add_argument("-o", "--output", required=True, metavar="CLEAN.amc", help="AMC to write")
+    denoise.add_argument("--fps", type=float, help="frame rate (default: CMU's, 120 or 60)")
+    denoise.add_argument("--online", action="store_true", help="causal fixed-lag mode (as live capture)")
+    denoise.add_argument("--lag", type=int, default=8, help="online lag in frames (default 8)")
+    denoise.add_argument("--prior", help="prior file (default: the shipped models/prior_cmu.npz)")
+    sample = actions.add_parser("sample", help="write a random plausible motion (AMC and its ASF)")
+    sample.add_argument("-o", "--output", required=True, metavar="clip.amc", help="AMC to write (ASF beside it)")
+    sample.add_argument("--asf", help="skeleton (default: the bundled CMU subject 07)")
+    sample.add_argument("--frames", type=int, default=240, help="number of frames (default 240)")
+    sample.add_argument("--fps", type=float, default=120.0, help="frame rate (default 120)")
+    sample.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sample.add_argument("--prior", help="prior file (default: the shipped models/prior_cmu.npz)")
+    parser.set_defaults(func=_run_prior, parser=parser)
+
+
+def _run_prior(args: argparse.Namespace) -> int:
+    import shlex
+    from pathlib import Path
+
+    if args.action is None:
+        args.parser.print_help(sys.stderr)
+        return 2
+    from videomocap.prior.model import MotionPrior, load_default
+
+    def prior():
+        return MotionPrior.load(args.prior) if args.prior else load_default()
+
+    if args.action == "build":
+        from videomocap.prior.build import build_and_save
+
+        command = f"videomocap prior build {shlex.quote(str(args.clips))} -o {shlex.quote(str(args.output))}"
+        command += f" --split {shlex.quote(args.split)}"
+        split = None if args.split == "all" else args.split
+        _, stats, selection = build_and_save(args.clips, args.output, split=split, command=command)
+        print(f"wrote {args.output} ({len(stats.clips)} clips, {stats.n} frames, var floor {selection['var_floor']:g})")
+        return 0
+    from videomocap.skeleton import save_amc, save_asf
+
+    if args.action == "denoise":
+        from videomocap.prior.denoiser import denoise, denoise_online
+
+        if args.lag < 0:
+            raise UsageError("--lag must be >= 0")
+        motion = _motion_from_args(args.amc, args.asf, args.fps)
+        clean = denoise_online(motion, prior(), lag=args.lag) if args.online else denoise(motion, prior())
+        save_amc(args.output, clean)
+        print(f"wrote {args.output} ({clean.n_frames} frames, {'online' if args.online else 'offline'})")
+        return 0
+    from videomocap.prior.sample import sample_motion
+    from videomocap.skeleton import load_asf
+
+    if args.frames < 1:
+        raise UsageError("--frames must be >= 1")
+    asf = args.asf or Path(__file__).resolve().parent / "data" / "07.asf.gz"
+    skeleton = load_asf(asf)
+    motion = sample_motion(prior(), skeleton, args.frames, args.fps, seed=args.seed)
+    output = Path(args.output)
+    asf_out = output.with_name(output.name.split(".amc")[0] + ".asf")
+    save_asf(asf_out, skeleton)
+    save_amc(output, motion)
+    print(f"wrote {output} and {asf_out} ({motion.n_frames} frames)")
+    return 0
