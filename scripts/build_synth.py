@@ -35,7 +35,6 @@ sys.path.insert(0, str(REPO))
 
 from videomocap.body import KEYPOINT_NAMES, PART_NAMES, Body, Shape, data_root  # noqa: E402
 from videomocap.skeleton import load_amc, load_asf  # noqa: E402
-from videomocap.synth import appearance as looks  # noqa: E402
 from videomocap.synth import cameras, sample  # noqa: E402
 from videomocap.synth.clip import write_image, write_json  # noqa: E402
 from videomocap.synth.sensor import depth_to_png16  # noqa: E402

@@ -255,12 +255,26 @@ def _rig_joints(assets: MeshAssets, vertices: np.ndarray) -> dict[str, tuple[np.
     }
 
 
-def _mesh_segments(assets: MeshAssets, vertices: np.ndarray, forearm_split: dict[str, float]
-                   ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+SPINE = ("lowerback", "upperback", "thorax", "lowerneck", "upperneck")
+
+
+def _along_polyline(points: np.ndarray, fractions: np.ndarray) -> np.ndarray:
+    """Points at arc-length ``fractions`` (K,) in [0, 1] of the polyline ``points (N, 3)``."""
+    steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(steps)]) / max(steps.sum(), 1e-12)
+    return np.stack([np.interp(fractions, arc, points[:, i]) for i in range(3)], axis=1)
+
+
+def _mesh_segments(assets: MeshAssets, vertices: np.ndarray, forearm_split: dict[str, float],
+                   spine_fractions: np.ndarray | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """ASF bone -> (start, end) of the mesh segment that bone spans, metres, mesh A-pose.
 
     A child's start is its ASF parent's end on the mesh, so that segments chain as ASF bones do
     (the rig's LowerBack and clavicle pivots differ from the ASF's; see asf_name_map.json).
+    The five spine and neck bones split the mesh's pelvis-to-skull-base polyline at
+    ``spine_fractions`` (5,) (cumulative ASF length fractions; default: the rig's own joints):
+    CMU's thorax ends at the upper chest and its neck is twice the rig's, so matching the rig
+    joints one to one would squash the torso and stretch the neck.
     """
     rig = _rig_joints(assets, vertices)
     pelvis = rig["Hips"][0]
@@ -286,12 +300,17 @@ def _mesh_segments(assets: MeshAssets, vertices: np.ndarray, forearm_split: dict
         seg[f"{s}fingers"] = (knuckle, rig[f"{side}HandFinger1"][1])
         thumb = "LThumb" if s == "l" else "RThumb"
         seg[f"{s}thumb"] = (wrist, rig[thumb][1])
-    seg["lowerback"] = (pelvis, rig["LowerBack"][1])
-    seg["upperback"] = (rig["LowerBack"][1], rig["Spine"][1])
-    seg["thorax"] = (rig["Spine"][1], rig["Spine1"][1])
-    seg["lowerneck"] = (rig["Spine1"][1], rig["Neck"][1])
-    seg["upperneck"] = (rig["Neck"][1], rig["Neck1"][1])
-    seg["head"] = (rig["Neck1"][1], rig["Head"][1])
+    chain = np.array([pelvis, rig["Hips"][1], rig["LowerBack"][1], rig["Spine"][1], rig["Spine1"][1],
+                      rig["Neck"][1], rig["Neck1"][1]])
+    if spine_fractions is None:
+        nodes = chain[[0, 2, 3, 4, 5, 6]]
+    else:
+        nodes = np.concatenate([chain[:1], _along_polyline(chain, np.asarray(spine_fractions))])
+    for i, name in enumerate(SPINE):
+        seg[name] = (nodes[i], nodes[i + 1])
+    for s in "lr":  # clavicles start where the thorax ends
+        seg[f"{s}clavicle"] = (nodes[3], seg[f"{s}clavicle"][1])
+    seg["head"] = (nodes[5], rig["Head"][1])
     return seg
 
 
@@ -468,7 +487,8 @@ class Body:
             radius = skeleton.lengths[skeleton.index(f"{s}radius")]
             wrist = skeleton.lengths[skeleton.index(f"{s}wrist")]
             split[s] = float(radius / max(radius + wrist, 1e-9))
-        segments = _mesh_segments(assets, vertices, split)
+        spine = np.array([skeleton.lengths[skeleton.index(name)] for name in SPINE])
+        segments = _mesh_segments(assets, vertices, split, np.cumsum(spine) / spine.sum())
         joints = [skeleton.index(name) for name in PART_NAMES]  # PART_NAMES column -> joint index
 
         # one girth factor for the whole body: ASF over mesh length of legs and spine

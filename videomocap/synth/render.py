@@ -74,6 +74,7 @@ uniform float hair_on;
 uniform vec3 light_dir;         // camera frame, unit, towards the light
 uniform vec3 light_colour;
 uniform float ambient;
+uniform float waist;            // mesh A-pose height (m) of the shirt / trousers line
 in vec3 v_normal;
 in vec2 v_uv;
 in float v_z;
@@ -89,6 +90,7 @@ void main() {
     vec3 base = texture(skin, v_uv).rgb * skin_tint;
     vec4 rule = rules[v_part];
     int g = int(rule.x + 0.5);
+    if (rule.z > 0.5) g = v_bind.y < waist ? 2 : 1;  // torso parts: trousers below the waist line
     if (g > 0 && v_along <= rule.y) {
         vec2 pat = pattern[g];
         float t = 0.0;
@@ -238,7 +240,8 @@ class Appearance:
 
     ``skin (H, W, 3) uint8`` a skin UV atlas; ``skin_tint (3,)``; ``rules (31, 4)`` per part
     garment id and cut; ``colour_a``/``colour_b (4, 3)`` garment colours (id 0 unused);
-    ``pattern (4, 2)`` kind and period; hair; light direction (camera frame) and colour.
+    ``pattern (4, 2)`` kind and period; hair; light direction (camera frame) and colour;
+    ``waist`` the height (m, mesh A-pose) of the shirt/trousers line on parts with ``rules[:, 2]`` set.
     """
 
     skin: np.ndarray
@@ -252,6 +255,7 @@ class Appearance:
     light_dir: np.ndarray
     light_colour: np.ndarray
     ambient: float
+    waist: float = 0.16
 
 
 class Renderer:
@@ -359,6 +363,7 @@ class Renderer:
                 program["light_dir"].value = tuple(float(x) for x in appearance.light_dir)
                 program["light_colour"].value = tuple(float(x) for x in appearance.light_colour)
                 program["ambient"].value = float(appearance.ambient)
+                program["waist"].value = float(appearance.waist)
             self._body_vao.render()
         if scene is not None and len(scene):
             sp = self._scene_program
