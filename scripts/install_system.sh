@@ -3,7 +3,7 @@
 # libOpenNI2 (+ -dev for the `openni` bindings' libOpenNI2.so), v4l-utils, EGL/Mesa for the
 # CPU renderer, chromium for the viewer's browser tests. Idempotent; skips what is present.
 set -euo pipefail
-packages=(libusb-1.0-0 libopenni2-0 libopenni2-dev v4l-utils libegl1 libegl-mesa0 libgl1-mesa-dri chromium)
+packages=(libusb-1.0-0 libopenni2-0 libopenni2-dev v4l-utils libegl1 libegl-mesa0 libgl1-mesa-dri chromium fonts-liberation)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
