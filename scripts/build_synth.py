@@ -24,6 +24,7 @@ import csv
 import json
 import os
 import sys
+import tempfile
 import time
 from functools import lru_cache
 from pathlib import Path
@@ -139,7 +140,8 @@ def _work(job: tuple) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default=str(REPO / "build" / "synth"))
-    parser.add_argument("--modality", choices=("rgb", "depth"), required=True)
+    parser.add_argument("--modality", choices=("rgb", "depth"))
+    parser.add_argument("--contact-sheet", metavar="JPG", help="only write a contact sheet of random samples")
     parser.add_argument("--images", type=int, default=50000, help="total images (train + val)")
     parser.add_argument("--shard-size", type=int, default=500)
     parser.add_argument("--val-fraction", type=float, default=0.1)
@@ -149,6 +151,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--width", type=int, default=256)
     parser.add_argument("--height", type=int, default=256)
     args = parser.parse_args(argv)
+    if args.contact_sheet:
+        contact_sheet(Path(args.contact_sheet), seed=args.seed)
+        return 0
+    if not args.modality:
+        parser.error("--modality is required (or --contact-sheet)")
 
     root = Path(args.out)
     n_shards = max(1, -(-args.images // args.shard_size))
@@ -180,6 +187,62 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({"built_images": total, "seconds": round(elapsed, 1),
                       "images_per_s": round(total / elapsed, 2) if elapsed > 0 and total else None}))
     return 0
+
+
+def contact_sheet(path: Path, seed: int = 0, columns: int = 8, tile: int = 128) -> None:
+    """A JPEG of random samples (``docs/synth_samples.jpg``): two rows of colour crops with
+    their keypoints (green visible, red occluded), one of part labels, two of depth frames
+    (near = bright, holes black), one of depth part labels; val shards' subjects."""
+    import cv2
+
+    from videomocap.synth.render import Renderer
+
+    renderer = Renderer()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for modality, n_rows in (("rgb", 2), ("depth", 2)):
+            shard = build_shard(Path(tmp) / modality, modality, "val", 0, columns * n_rows, seed, renderer)
+            document = json.loads((Path(shard["path"]) / "annotations.json").read_text())
+            tiles, part_tiles = [], []
+            for image, annotation in zip(document["images"], document["annotations"], strict=True):
+                raw = cv2.imread(str(Path(shard["path"]) / image["file_name"]), cv2.IMREAD_UNCHANGED)
+                parts = cv2.imread(str(Path(shard["path"]) / image["parts_file"]), cv2.IMREAD_UNCHANGED)
+                if modality == "rgb":
+                    picture = raw.copy()
+                    points = np.array(annotation["keypoints"]).reshape(-1, 3)
+                    for x, y, v in points:
+                        if v > 0:
+                            colour = (0, 220, 0) if v == 2 else (0, 0, 255)
+                            cv2.circle(picture, (int(round(x)), int(round(y))), 2, colour, -1)
+                else:
+                    metres = raw.astype(np.float32) / 1000.0
+                    grey = np.where(raw > 0, np.clip(255 * (5.0 - metres) / 4.5, 0, 255), 0).astype(np.uint8)
+                    picture = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+                hue = ((parts.astype(np.int32) * 47) % 180).astype(np.uint8)
+                coloured = cv2.cvtColor(np.stack([hue, np.full_like(hue, 200), np.full_like(hue, 230)], -1),
+                                        cv2.COLOR_HSV2BGR)
+                coloured[parts >= 254] = 0
+                h, w = picture.shape[:2]
+                s = tile / max(h, w)
+                size = (int(w * s), int(h * s))
+
+                def fit(img, size=size):
+                    canvas = np.zeros((tile, tile, 3), np.uint8)
+                    small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+                    canvas[:small.shape[0], :small.shape[1]] = small
+                    return canvas
+
+                tiles.append(fit(picture))
+                part_tiles.append(fit(coloured))
+            for r in range(n_rows):
+                rows.append(np.concatenate(tiles[r * columns:(r + 1) * columns], axis=1))
+            rows.append(np.concatenate(part_tiles[:columns], axis=1))
+    sheet = np.concatenate(rows, axis=0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, data = cv2.imencode(".jpg", sheet, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    tmp_path = path.with_name(f".{path.name}.tmp")
+    tmp_path.write_bytes(data.tobytes())
+    os.replace(tmp_path, path)
 
 
 def _write_manifest(root: Path) -> None:
