@@ -175,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.workers > 1:
         import multiprocessing as mp
 
+        os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread per worker process
         with mp.get_context("spawn").Pool(args.workers) as pool:
             rows = list(pool.imap_unordered(_work, jobs))
     else:
