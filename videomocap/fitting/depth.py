@@ -1,0 +1,735 @@
+"""Articulated fitting of a capsule body on a CMU skeleton to depth points (the Kinect path).
+
+The model is the capsule proxy of ``videomocap.body.Body`` (27 capsules fitted to the skinned
+MakeHuman mesh), re-expressed per bone so that bone lengths and the body's girth are
+parameters: a capsule end is ``start_k + R_k (a L_k d_k + g p)`` for bone ``k`` (start
+``start_k``, world rotation ``R_k``, length ``L_k``, rest direction ``d_k``), with ``a`` its
+fraction along the bone, ``p`` its rest offset across it and ``g`` the girth scale.
+
+Per frame, a Levenberg-Marquardt solve over the skeleton's visible dofs (root, spine, neck,
+head, clavicles, arms to the elbows, legs to the feet) minimises (Ganapathi et al. 2012, Wei,
+Zhang and Chai 2012):
+
+- **data** (ICP-like): each observed point's signed distance to the surface of its nearest
+  capsule (Huber, outliers down-weighted);
+- **free space / silhouette**: points sampled on the camera-facing side of every capsule must
+  not lie in front of what the sensor saw along their ray (one-sided), nor project outside the
+  person's silhouette (pulled to the nearest silhouette pixel, a distance transform);
+- **temporal**: closeness to the constant-velocity prediction from the previous frames;
+- **joint limits**: the ASF limits, as a one-sided quadratic penalty;
+- **pose prior** (optional): any ``pose_term(dofs) -> (residuals, jacobian)`` plugs in
+  (``prior_pose_term`` wraps the project's prior); the learned motion prior then smooths the
+  whole track (``capture_depth``).
+
+Bone lengths are fitted too (group scales: spine, neck, head, hips, thighs, shins, feet,
+clavicles, upper arms, forearms; plus the girth) over the first ``calibration_frames`` and
+then frozen at their running mean: metric lengths from the depth data.
+
+open3d is imported only here (``point_cloud``, ``fit_plane_ransac``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy import ndimage
+
+from videomocap.body import Body
+from videomocap.fitting.segmentation import Plane, Segmentation
+from videomocap.skeleton import Skeleton
+
+# The dofs the fitter moves; the others (wrists, hands, fingers, toes) stay at zero: a
+# 320 x 240 depth image does not resolve them.
+FITTED_BONES = ("root", "lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head",
+                "lclavicle", "rclavicle", "lhumerus", "rhumerus", "lradius", "rradius",
+                "lfemur", "rfemur", "ltibia", "rtibia", "lfoot", "rfoot")
+
+# Bone-length groups (left and right share a scale); bones not listed follow the group named.
+LENGTH_GROUPS: dict[str, tuple[str, ...]] = {
+    "spine": ("lowerback", "upperback", "thorax"),
+    "neck": ("lowerneck", "upperneck"),
+    "head": ("head",),
+    "hips": ("lhipjoint", "rhipjoint"),
+    "thigh": ("lfemur", "rfemur"),
+    "shin": ("ltibia", "rtibia"),
+    "foot": ("lfoot", "rfoot", "ltoes", "rtoes"),
+    "clavicle": ("lclavicle", "rclavicle"),
+    "upperarm": ("lhumerus", "rhumerus"),
+    "forearm": ("lradius", "rradius", "lwrist", "rwrist", "lhand", "rhand", "lfingers", "rfingers",
+                "lthumb", "rthumb"),
+}
+
+
+# ----------------------------------------------------------------------------- open3d helpers
+
+
+def point_cloud(depth: np.ndarray, intrinsics, *, stride: int = 1):
+    """An ``open3d.geometry.PointCloud`` (camera frame, metres) of ``depth (H, W)`` float32
+    metres (NaN = none), every ``stride``-th pixel."""
+    import open3d as o3d
+
+    image = np.nan_to_num(depth, nan=0.0).astype(np.float32)
+    camera = o3d.camera.PinholeCameraIntrinsic(intrinsics.width, intrinsics.height, intrinsics.fx,
+                                               intrinsics.fy, intrinsics.cx, intrinsics.cy)
+    return o3d.geometry.PointCloud.create_from_depth_image(
+        o3d.geometry.Image(image), camera, depth_scale=1.0, depth_trunc=20.0, stride=stride)
+
+
+def fit_plane_ransac(points: np.ndarray, *, threshold: float = 0.025, iterations: int = 300,
+                     min_fraction: float = 0.2, seed: int = 0) -> Plane | None:
+    """The dominant plane of ``points (N, 3)`` metres by RANSAC (open3d ``segment_plane``),
+    refined by least squares on its inliers; None when it holds under ``min_fraction`` of them."""
+    import open3d as o3d
+
+    if len(points) < 50:
+        return None
+    o3d.utility.random.seed(seed)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    model, inliers = cloud.segment_plane(distance_threshold=threshold, ransac_n=3, num_iterations=iterations)
+    if len(inliers) < min_fraction * len(points):
+        return None
+    normal = np.asarray(model[:3], dtype=np.float64)
+    scale = np.linalg.norm(normal)
+    normal, offset = normal / scale, float(model[3]) / scale
+    if offset < 0:
+        normal, offset = -normal, -offset
+    return Plane(normal, offset)
+
+
+# ----------------------------------------------------------------------------- the model
+
+
+@dataclass(frozen=True, eq=False)
+class CapsuleBody:
+    """The capsule proxy of a ``Body`` in per-bone form (see the module docstring).
+
+    ``bones (C,)`` joint index carrying each capsule; ``along (C, 2)`` end fractions of the bone
+    length; ``across (C, 2, 3)`` rest offsets across the bone (metres, at girth 1);
+    ``radii (C,)`` metres at girth 1; ``stature`` metres (the body's rest height, sole to crown).
+    """
+
+    skeleton: Skeleton
+    bones: np.ndarray
+    along: np.ndarray
+    across: np.ndarray
+    radii: np.ndarray
+    stature: float
+
+    @classmethod
+    def from_body(cls, body: Body) -> CapsuleBody:
+        skeleton = body.skeleton
+        zero = np.zeros(skeleton.n_dofs)
+        ends = body.capsules(zero)  # (C, 2, 3), rest pose: every R_k is the identity
+        positions, rotations = _fk_rest(skeleton)
+        starts = body.bone_starts(positions, rotations)[body.capsule_bones]  # (C, 3)
+        local = ends - starts[:, None, :]
+        lengths = skeleton.lengths[body.capsule_bones]
+        directions = skeleton.directions[body.capsule_bones]
+        dot = np.einsum("cei,ci->ce", local, directions)
+        along = np.where(lengths[:, None] > 1e-9, dot / np.maximum(lengths[:, None], 1e-9), 0.0)
+        across = local - np.where(lengths[:, None, None] > 1e-9, dot[..., None] * directions[:, None, :], 0.0)
+        rest = body.rest_vertices()
+        return cls(skeleton, body.capsule_bones.copy(), along, across, body.capsule_radii.copy(),
+                   float(rest[:, 1].max() - rest[:, 1].min()))
+
+
+def _fk_rest(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
+    from videomocap.skeleton import fk
+
+    return fk(skeleton, np.zeros(skeleton.n_dofs))
+
+
+class Kinematics:
+    """Single-pose forward kinematics of a ``Skeleton`` with the world axis of every rotation
+    dof, for Jacobians: ``pose(dofs, lengths)`` gives positions ``(J, 3)``, rotations
+    ``(J, 3, 3)``, and per dof column its axis ``(D, 3)`` (zero for translations) and pivot
+    ``(D, 3)`` (the joint's start). Batched per tree level: a pose costs ~0.3 ms."""
+
+    def __init__(self, skeleton: Skeleton):
+        self.skeleton = skeleton
+        self.parents = skeleton.parents
+        J, D = skeleton.n_joints, skeleton.n_dofs
+        self.axes_c = skeleton.axes
+        self.directions = skeleton.directions
+        # per joint its rotation columns in application order (first applied first), padded to 3
+        order = np.full((J, 3), -1)
+        axis_of = np.zeros((J, 3), dtype=int)
+        translations = []
+        for j in range(J):
+            chans = [(c, ch) for c, (joint, ch) in enumerate(skeleton.channels) if joint == j]
+            rot = [(c, "xyz".index(ch[1])) for c, ch in chans if ch[0] == "r"]
+            if j == 0:  # the root composes in the ASF root order whatever the column order
+                by_axis = {a: c for c, a in rot}
+                rot = [(by_axis[a], a) for a in ("xyz".index(x.lower()) for x in skeleton.root_rotation_order)
+                       if a in by_axis]
+            for n, (c, a) in enumerate(rot):
+                order[j, n] = c
+                axis_of[j, n] = a
+            translations += [(c, "xyz".index(ch[1])) for c, ch in chans if ch[0] == "t"]
+        self.order, self.axis_of = order, axis_of
+        self.translations = translations
+        self.column_axis = np.zeros(D, dtype=int)
+        for j in range(J):
+            for n in range(3):
+                if order[j, n] >= 0:
+                    self.column_axis[order[j, n]] = axis_of[j, n]
+        self.rotation_columns = np.array(sorted(c for c in order.ravel() if c >= 0))
+        depth = np.zeros(J, dtype=int)
+        for j in range(1, J):
+            depth[j] = depth[self.parents[j]] + 1
+        self.levels = [np.flatnonzero(depth == d) for d in range(1, depth.max() + 1)]
+        ancestors = np.zeros((J, J), dtype=bool)  # ancestors[k, j]: j on the path root..k
+        for k in range(J):
+            j = k
+            while j >= 0:
+                ancestors[k, j] = True
+                j = self.parents[j]
+        self.ancestors = ancestors
+        self.joint_of_column = np.array([joint for joint, _ in skeleton.channels])
+        self._eye = np.eye(3)
+
+    def pose(self, dofs: np.ndarray, lengths: np.ndarray):
+        skeleton = self.skeleton
+        J, D = skeleton.n_joints, skeleton.n_dofs
+        # elementary rotations of every channel slot (identity where a joint has fewer)
+        angles = np.where(self.order >= 0, dofs[np.maximum(self.order, 0)], 0.0)  # (J, 3)
+        c, s = np.cos(angles), np.sin(angles)
+        E = np.zeros((J, 3, 3, 3))
+        a = self.axis_of
+        b, k = (a + 1) % 3, (a + 2) % 3
+        jj, nn = np.meshgrid(np.arange(J), np.arange(3), indexing="ij")
+        E[jj, nn, a, a] = 1.0
+        E[jj, nn, b, b] = c
+        E[jj, nn, k, k] = c
+        E[jj, nn, b, k] = -s
+        E[jj, nn, k, b] = s
+        # local axes: lambda_n = C (E_2 ... E_{n+1}) e_{a_n}, in the parent's frame
+        C = self.axes_c
+        tail2 = C
+        tail1 = C @ E[:, 2]
+        tail0 = tail1 @ E[:, 1]
+        M = E[:, 2] @ E[:, 1] @ E[:, 0]
+        local = C @ M @ np.swapaxes(C, 1, 2)
+        lam = np.stack([tail0[jj[:, 0], :, a[:, 0]], tail1[jj[:, 0], :, a[:, 1]], tail2[jj[:, 0], :, a[:, 2]]], axis=1)
+        rotations = np.empty((J, 3, 3))
+        positions = np.empty((J, 3))
+        rotations[0] = local[0]
+        positions[0] = skeleton.root_position
+        for column, axis in self.translations:
+            positions[0, axis] += dofs[column]
+        offsets = lengths[:, None] * self.directions
+        for level in self.levels:
+            parents = self.parents[level]
+            rotations[level] = rotations[parents] @ local[level]
+            positions[level] = positions[parents] + np.einsum("jab,jb->ja", rotations[level], offsets[level])
+        parent_rot = np.concatenate([self._eye[None], rotations[self.parents[1:]]])
+        parent_pos = np.concatenate([positions[:1], positions[self.parents[1:]]])
+        axes = np.zeros((D, 3))
+        pivots = np.zeros((D, 3))
+        valid = self.order >= 0
+        cols = self.order[valid]
+        jv = jj[valid]
+        axes[cols] = np.einsum("nab,nb->na", parent_rot[jv], lam[valid])
+        pivots[cols] = parent_pos[jv]
+        return positions, rotations, axes, pivots
+
+
+# ----------------------------------------------------------------------------- settings and results
+
+
+@dataclass(frozen=True)
+class DepthFitSettings:
+    """Knobs of the depth fitter (metres, radians). ``points``: observed points used per frame
+    (a fixed-seed subsample); ``iterations`` per tracked frame, ``init_iterations`` per start on
+    the first frame (``init_headings`` of them); the ``*_std`` are each term's scale (a residual
+    of one std costs 1/2); ``calibration_frames``: frames over which bone lengths are fitted."""
+
+    points: int = 300
+    iterations: int = 5
+    init_iterations: int = 15
+    init_headings: int = 8
+    data_std: float = 0.015
+    huber: float = 0.03
+    outlier: float = 0.2
+    silhouette_std: float = 0.03
+    free_space_std: float = 0.02
+    free_space_margin: float = 0.03
+    samples_per_capsule: int = 4
+    temporal_angle_std: float = 0.25
+    temporal_root_std: float = 0.08
+    limit_std: float = 0.05
+    rest_std: float = 1.2
+    length_std: float = 0.08
+    calibration_frames: int = 45
+    fit_lengths: bool = True
+    max_failures: int = 5
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """One frame's fit: ``dofs (D,)`` (radians, metres; world frame of the segmentation),
+    ``cost`` (mean squared data residual, metres^2), ``n_points`` used, ``fitted`` (a pose was
+    fitted to enough points), ``rms`` data residual metres."""
+
+    dofs: np.ndarray
+    cost: float
+    rms: float
+    n_points: int
+    fitted: bool
+
+
+# ----------------------------------------------------------------------------- the fitter
+
+
+PoseTerm = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class _State:
+    dofs: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    scales: np.ndarray | None = None
+    girth: float = 1.0
+    scale_sum: np.ndarray | None = None
+    girth_sum: float = 0.0
+    calibrated_frames: int = 0
+    failures: int = 0
+    frame: int = 0
+    history: list = field(default_factory=list)
+
+
+class DepthFitter:
+    """Track one person: ``fit(segmentation, intrinsics, depth)`` per frame -> ``FitResult``.
+
+    ``template``: the CMU skeleton whose topology, directions and limits are kept (its lengths
+    are the start of the length fit); ``body``: the ``Body`` on it (built when None; ~2 s);
+    ``pose_term``: an optional prior residual (see the module docstring); ``settings``.
+    ``skeleton`` is the template with the fitted lengths (frozen after calibration).
+    """
+
+    def __init__(self, template: Skeleton, *, body: Body | None = None, settings: DepthFitSettings | None = None,
+                 pose_term: PoseTerm | None = None, lengths: np.ndarray | None = None):
+        self.template = template
+        self.settings = settings or DepthFitSettings()
+        self.capsules = CapsuleBody.from_body(body or Body.from_skeleton(template))
+        self.kinematics = Kinematics(template)
+        self.pose_term = pose_term
+        s = template
+        fitted_joints = {s.index(name) for name in FITTED_BONES}
+        self.active = np.array([c for c, (j, _) in enumerate(s.channels) if j in fitted_joints])
+        self.translation_columns = np.array([c for c in self.active if s.channels[c][1][0] == "t"])
+        self.group_names = tuple(LENGTH_GROUPS)
+        self.group_of_joint = np.full(s.n_joints, -1)
+        for g, names in enumerate(LENGTH_GROUPS.values()):
+            for name in names:
+                self.group_of_joint[s.index(name)] = g
+        self.base_lengths = template.lengths.copy()
+        self._fixed_lengths = None if lengths is None else np.asarray(lengths, dtype=np.float64)
+        self._group_onehot = np.zeros((s.n_joints, len(self.group_names)))
+        grouped = self.group_of_joint >= 0
+        self._group_onehot[np.flatnonzero(grouped), self.group_of_joint[grouped]] = 1.0
+        strict = self.kinematics.ancestors.copy()
+        strict[np.arange(s.n_joints), np.arange(s.n_joints)] = False
+        self._strict_ancestors = strict.astype(np.float64)
+        self._translation_slots = np.array([i for i, c in enumerate(self.active) if s.channels[c][1][0] == "t"])
+        self._translation_axes = np.array(["xyz".index(s.channels[c][1][1]) for c in self.active
+                                           if s.channels[c][1][0] == "t"])
+        self.state = _State()
+        self._rng = np.random.default_rng(0)
+        limits = template.limits[self.active]
+        self._low, self._high = limits[:, 0], limits[:, 1]
+        self._is_angle = np.array([s.channels[c][1][0] == "r" for c in self.active])
+
+    # -------------------------------------------------------------- lengths
+
+    @property
+    def calibrating(self) -> bool:
+        return (self._fixed_lengths is None and self.settings.fit_lengths
+                and self.state.calibrated_frames < self.settings.calibration_frames)
+
+    def lengths(self, scales: np.ndarray | None = None) -> np.ndarray:
+        """Bone lengths ``(J,)`` metres for group ``scales (G,)`` (default: the current ones)."""
+        if self._fixed_lengths is not None and scales is None:
+            return self._fixed_lengths
+        scales = self._scales() if scales is None else scales
+        factor = np.where(self.group_of_joint >= 0, scales[np.maximum(self.group_of_joint, 0)], 1.0)
+        return self.base_lengths * factor
+
+    def _scales(self) -> np.ndarray:
+        st = self.state
+        if st.scales is None:
+            return np.ones(len(self.group_names))
+        if not self.calibrating and st.scale_sum is not None and st.calibrated_frames:
+            return st.scale_sum / st.calibrated_frames
+        return st.scales
+
+    def _girth(self) -> float:
+        st = self.state
+        if not self.calibrating and st.calibrated_frames:
+            return st.girth_sum / st.calibrated_frames
+        return st.girth
+
+    @property
+    def skeleton(self) -> Skeleton:
+        """The template with the fitted bone lengths."""
+        return self.template.with_lengths(self.lengths())
+
+    def freeze_lengths(self) -> np.ndarray:
+        """Stop fitting lengths now (their running mean from here on); returns them ``(J,)``."""
+        self._fixed_lengths = self.lengths()
+        return self._fixed_lengths
+
+    # -------------------------------------------------------------- model evaluation
+
+    def _capsule_ends(self, dofs, lengths, girth):
+        positions, rotations, axes, pivots = self.kinematics.pose(dofs, lengths)
+        cb = self.capsules
+        bones = cb.bones
+        parents = self.template.parents[bones]
+        starts = np.where((parents >= 0)[:, None], positions[np.maximum(parents, 0)], positions[0])
+        dirs = self.template.directions[bones]
+        local = (cb.along[..., None] * (lengths[bones][:, None, None] * dirs[:, None, :])
+                 + girth * cb.across)  # (C, 2, 3)
+        ends = starts[:, None, :] + np.einsum("cij,cej->cei", rotations[bones], local)
+        return positions, rotations, axes, pivots, ends
+
+    def _point_jacobian(self, q, bone, along, across_rot, positions, rotations, axes, pivots, lengths,
+                        with_lengths):
+        """d q / d params for points ``q (N, 3)`` on bones ``bone (N,)``: ``(N, P, 3)``."""
+        active = self.active
+        joint = self.kinematics.joint_of_column[active]
+        anc = self.kinematics.ancestors[bone][:, joint]  # (N, A)
+        rel = q[:, None, :] - pivots[active][None, :, :]
+        dq = np.cross(axes[active][None, :, :], rel) * anc[..., None]
+        dq[:, self._translation_slots, self._translation_axes] = 1.0
+        if not with_lengths:
+            return dq
+        # d q / d L_m: the bone's world direction for bones above q's bone, the fraction along
+        # it for q's own bone; summed per length group (scaled by the template lengths)
+        coefficient = self._strict_ancestors[bone] * self.base_lengths[None, :]
+        coefficient[np.arange(len(q)), bone] = along * self.base_lengths[bone]
+        world_dirs = np.einsum("jab,jb->ja", rotations, self.template.directions)  # (J, 3)
+        dl = np.einsum("nm,mg,mi->ngi", coefficient, self._group_onehot, world_dirs)
+        return np.concatenate([dq, dl, across_rot[:, None, :]], axis=1)
+
+    def _residuals(self, x, ctx, with_jacobian=True):
+        """Stacked weighted residuals and Jacobian for parameters ``x`` (active dofs, then
+        group scales and girth while calibrating)."""
+        st = self.settings
+        A = len(self.active)
+        dofs = ctx["base"].copy()
+        dofs[self.active] = x[:A]
+        calibrate = ctx["calibrate"]
+        if calibrate:
+            scales, girth = x[A:-1], x[-1]
+        else:
+            scales, girth = None, ctx["girth"]
+        lengths = self.lengths(scales) if calibrate else ctx["lengths"]
+        positions, rotations, axes, pivots, ends = self._capsule_ends(dofs, lengths, girth)
+        radii = self.capsules.radii * girth
+        rows, jacs = [], []
+
+        # data: point to nearest capsule surface
+        points = ctx["points"]
+        e0, e1 = ends[:, 0], ends[:, 1]
+        d = e1 - e0
+        dd = np.maximum(np.einsum("ci,ci->c", d, d), 1e-12)
+        t = np.clip(np.einsum("nci,ci->nc", points[:, None, :] - e0[None], d) / dd, 0.0, 1.0)
+        closest = e0[None] + t[..., None] * d[None]
+        diff = points[:, None, :] - closest
+        dist = np.linalg.norm(diff, axis=-1)
+        signed = dist - radii[None, :]
+        nearest = np.argmin(signed, axis=1)
+        n_idx = np.arange(len(points))
+        r = signed[n_idx, nearest]
+        normal = diff[n_idx, nearest] / np.maximum(dist[n_idx, nearest], 1e-9)[:, None]
+        ctx["last_rms"] = float(np.sqrt(np.mean(np.minimum(r * r, st.outlier**2)))) if len(r) else np.inf
+        a = np.abs(r)
+        weight = np.where(a < st.huber, 1.0, st.huber / np.maximum(a, 1e-9))
+        weight = np.where(a > st.outlier, weight * 0.05, weight)
+        scale = np.sqrt(weight / len(points)) / st.data_std
+        rows.append(r * scale)
+        if with_jacobian:
+            cap = nearest
+            bone = self.capsules.bones[cap]
+            tt = t[n_idx, cap]
+            along = (1 - tt) * self.capsules.along[cap, 0] + tt * self.capsules.along[cap, 1]
+            across = (1 - tt)[:, None] * self.capsules.across[cap, 0] + tt[:, None] * self.capsules.across[cap, 1]
+            across_rot = np.einsum("nij,nj->ni", rotations[bone], across)
+            q = closest[n_idx, cap]
+            dq = self._point_jacobian(q, bone, along, across_rot, positions, rotations, axes, pivots, lengths,
+                                      calibrate)
+            jac = -np.einsum("npi,ni->np", dq, normal)
+            if calibrate:
+                jac[:, -1] -= self.capsules.radii[cap]
+            jacs.append(jac * scale[:, None])
+
+        # free space and silhouette: samples on the camera-facing side of each capsule
+        K = st.samples_per_capsule
+        ts = np.linspace(0.0, 1.0, K)
+        axis_points = (e0[:, None, :] + ts[None, :, None] * d[:, None, :]).reshape(-1, 3)  # (C K, 3)
+        cap_of = np.repeat(np.arange(len(ends)), K)
+        R, tvec = ctx["world_from_camera"][:, :3], ctx["world_from_camera"][:, 3]
+        view = axis_points - ctx["camera_world"]
+        view /= np.linalg.norm(view, axis=1, keepdims=True)
+        front = axis_points - radii[cap_of][:, None] * view
+        cam = (front - tvec) @ R  # camera frame
+        intr = ctx["intrinsics"]
+        z = np.maximum(cam[:, 2], 1e-3)
+        u = intr.fx * cam[:, 0] / z + intr.cx
+        v = intr.fy * cam[:, 1] / z + intr.cy
+        ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
+        inside_image = (ui >= 0) & (ui < intr.width) & (vi >= 0) & (vi < intr.height) & (cam[:, 2] > 0.1)
+        ui_c, vi_c = np.clip(ui, 0, intr.width - 1), np.clip(vi, 0, intr.height - 1)
+        in_mask = ctx["mask_dilated"][vi_c, ui_c] & inside_image
+        observed = ctx["depth"][vi_c, ui_c]
+        sil = inside_image & ~in_mask
+        with np.errstate(invalid="ignore"):
+            free = in_mask & np.isfinite(observed) & (cam[:, 2] < observed - st.free_space_margin)
+        n_samples = len(front)
+        sel_sil = np.flatnonzero(sil)
+        sel_free = np.flatnonzero(free)
+        if len(sel_sil):
+            iy = ctx["nearest_rows"][vi_c[sel_sil], ui_c[sel_sil]]
+            ix = ctx["nearest_cols"][vi_c[sel_sil], ui_c[sel_sil]]
+            ax = (ix - intr.cx) / intr.fx
+            ay = (iy - intr.cy) / intr.fy
+            rx = cam[sel_sil, 0] - ax * cam[sel_sil, 2]
+            ry = cam[sel_sil, 1] - ay * cam[sel_sil, 2]
+            s = 1.0 / (st.silhouette_std * np.sqrt(n_samples))
+            res = np.concatenate([rx, ry])
+            a = np.abs(res)
+            hw = np.sqrt(np.where(a < 0.05, 1.0, 0.05 / np.maximum(a, 1e-9)))
+            rows.append(res * s * hw)
+        if len(sel_free):
+            res = (cam[sel_free, 2] - observed[sel_free] + st.free_space_margin)
+            s = 1.0 / (st.free_space_std * np.sqrt(n_samples))
+            rows.append(res * s)
+        if with_jacobian and (len(sel_sil) or len(sel_free)):
+            sel = np.concatenate([sel_sil, sel_free])
+            cap = cap_of[sel]
+            bone = self.capsules.bones[cap]
+            tt = ts[sel % K]
+            along = (1 - tt) * self.capsules.along[cap, 0] + tt * self.capsules.along[cap, 1]
+            across = (1 - tt)[:, None] * self.capsules.across[cap, 0] + tt[:, None] * self.capsules.across[cap, 1]
+            across_rot = np.einsum("nij,nj->ni", rotations[bone], across)
+            dq = self._point_jacobian(front[sel], bone, along, across_rot, positions, rotations, axes, pivots,
+                                      lengths, calibrate)
+            if calibrate:
+                dq[:, -1, :] -= self.capsules.radii[cap][:, None] * view[sel]
+            dcam = np.einsum("npi,ij->npj", dq, R)  # d(camera coords)
+            n_sil = len(sel_sil)
+            if n_sil:
+                s = 1.0 / (st.silhouette_std * np.sqrt(n_samples))
+                jx = dcam[:n_sil, :, 0] - ax[:, None] * dcam[:n_sil, :, 2]
+                jy = dcam[:n_sil, :, 1] - ay[:, None] * dcam[:n_sil, :, 2]
+                jacs.append(np.concatenate([jx, jy]) * (s * hw)[:, None])
+            if len(sel_free):
+                s = 1.0 / (st.free_space_std * np.sqrt(n_samples))
+                jacs.append(dcam[n_sil:, :, 2] * s)
+
+        # temporal, limits, rest pose, lengths
+        P = len(x)
+        eye = np.eye(P)
+        prediction = ctx["prediction"]
+        if prediction is not None:
+            std = np.where(self._is_angle, st.temporal_angle_std, st.temporal_root_std) * ctx["temporal_scale"]
+            rows.append((x[:A] - prediction) / std)
+            jacs.append(eye[:A] / std[:, None])
+        angles = x[:A]
+        excess = angles - np.clip(angles, self._low, self._high)
+        rows.append(excess / st.limit_std)
+        jacs.append(eye[:A] * ((excess != 0) / st.limit_std)[:, None])
+        rest = self._is_angle.copy()
+        rest[:6] = False  # root rotation is free
+        rows.append(np.where(rest, angles, 0.0) / st.rest_std)
+        jacs.append(eye[:A] * (rest / st.rest_std)[:, None])
+        if calibrate:
+            ref = ctx["scale_reference"]
+            rows.append((x[A:] - ref) / st.length_std)
+            jacs.append(eye[A:] / st.length_std)
+            mean = np.mean(x[A:-1])
+            rows.append((x[A:-1] - mean) / (2 * st.length_std))
+            jm = eye[A:-1] - np.r_[np.zeros(A), np.full(P - A - 1, 1.0 / (P - A - 1)), 0.0][None, :]
+            jacs.append(jm / (2 * st.length_std))
+        if self.pose_term is not None:
+            res, jac = self.pose_term(dofs)
+            rows.append(res)
+            jacs.append(jac[:, self.active] if jac.shape[1] == self.template.n_dofs else jac)
+            if calibrate:
+                jacs[-1] = np.concatenate([jacs[-1], np.zeros((len(res), P - A))], axis=1)
+        residual = np.concatenate(rows)
+        if not with_jacobian:
+            return residual, None
+        jacobian = np.concatenate([j if j.shape[1] == P else np.pad(j, ((0, 0), (0, P - j.shape[1])))
+                                   for j in jacs])
+        return residual, jacobian
+
+    def _solve(self, x, ctx, iterations):
+        """Levenberg-Marquardt: a candidate step is scored without its Jacobian, which is
+        computed only for accepted steps."""
+        r, J = self._residuals(x, ctx)
+        cost = float(r @ r)
+        mu = 1e-3
+        for _ in range(iterations):
+            H = J.T @ J
+            g = J.T @ r
+            damping = np.diag(H) + 1e-6
+            for _ in range(3):
+                step = np.linalg.solve(H + mu * np.diag(damping), -g)
+                candidate = x + step
+                r_new, _ = self._residuals(candidate, ctx, with_jacobian=False)
+                cost_new = float(r_new @ r_new)
+                if cost_new < cost:
+                    break
+                mu *= 10.0
+            else:
+                break
+            x, cost = candidate, cost_new
+            mu = max(mu / 3.0, 1e-6)
+            if np.max(np.abs(step)) < 2e-3:
+                break
+            r, J = self._residuals(x, ctx)
+        self._residuals(x, ctx, with_jacobian=False)  # leaves the data rms of x in ctx
+        return x, cost
+
+    # -------------------------------------------------------------- per frame
+
+    def _context(self, seg: Segmentation, intrinsics, depth):
+        st = self.settings
+        points = seg.points
+        if len(points) > st.points:
+            pick = self._rng.choice(len(points), st.points, replace=False)
+            points = points[pick]
+        T = seg.world_from_camera
+        world = points @ T[:, :3].T + T[:, 3]
+        mask = ndimage.binary_dilation(seg.mask, iterations=2)
+        _, (nearest_rows, nearest_cols) = ndimage.distance_transform_edt(~mask, return_indices=True)
+        return {
+            "points": world, "world_from_camera": T, "camera_world": T[:, 3].copy(),
+            "intrinsics": intrinsics, "depth": depth, "mask_dilated": mask,
+            "nearest_rows": nearest_rows, "nearest_cols": nearest_cols,
+        }
+
+    def _initial_dofs(self, ctx, scale):
+        s = self.template
+        dofs = np.zeros(s.n_dofs)
+        points = ctx["points"]
+        centre = np.median(points, axis=0)
+        to_camera = ctx["camera_world"] - centre
+        to_camera[1] = 0.0
+        to_camera /= max(np.linalg.norm(to_camera), 1e-9)
+        rest = s.rest_positions()
+        hip_height = (rest[0, 1] - rest[:, 1].min()) * scale
+        low = np.percentile(points[:, 1], 2)
+        root = centre - 0.08 * to_camera
+        root[1] = low + hip_height if ctx.get("floor") else centre[1]
+        for axis, name in enumerate(("tx", "ty", "tz")):
+            dofs[s.channels.index((0, name))] = root[axis] - s.root_position[axis]
+        heading = np.arctan2(to_camera[0], to_camera[2])
+        return dofs, heading
+
+    def fit(self, seg: Segmentation, intrinsics, depth: np.ndarray) -> FitResult:
+        """Fit the frame whose person is ``seg`` (from ``PersonSegmenter.segment``) in ``depth
+        (H, W)`` metres, seen with ``intrinsics``; returns the frame's ``FitResult``."""
+        st = self.state
+        settings = self.settings
+        st.frame += 1
+        s = self.template
+        if not seg.found or len(seg.points) < 100:
+            st.failures += 1
+            if st.failures > settings.max_failures:
+                st.dofs = None
+            dofs = st.dofs if st.dofs is not None else np.zeros(s.n_dofs)
+            return FitResult(dofs.copy(), np.inf, np.inf, int(len(seg.points)), False)
+        ctx = self._context(seg, intrinsics, depth)
+        ctx["floor"] = seg.floor is not None
+        calibrate = self.calibrating
+        ctx["calibrate"] = calibrate
+        if st.scales is None:
+            height = self._stature(ctx) if seg.floor is not None else None
+            ratio = float(np.clip(height / self.capsules.stature, 0.85, 1.2)) if height else 1.0
+            st.scales = np.full(len(self.group_names), ratio)
+        ctx["scale_reference"] = np.r_[st.scales, st.girth]
+        ctx["girth"] = self._girth()
+        ctx["lengths"] = self.lengths()
+        A = len(self.active)
+        extra = np.r_[st.scales, st.girth] if calibrate else np.zeros(0)
+        if st.dofs is None:
+            base, heading = self._initial_dofs(ctx, float(np.mean(st.scales)))
+            ctx["base"] = base
+            ctx["prediction"] = None
+            best = None
+            ry = s.channels.index((0, "ry"))
+            for k in range(settings.init_headings):
+                start = base.copy()
+                start[ry] = heading + 2 * np.pi * k / settings.init_headings
+                x0 = np.r_[start[self.active], extra]
+                x, cost = self._solve(x0, ctx, settings.init_iterations)
+                if best is None or cost < best[1]:
+                    best = (x, cost, ctx["last_rms"])
+            x, cost, rms = best
+            st.velocity = np.zeros(A)
+        else:
+            ctx["base"] = st.dofs.copy()
+            prediction = st.dofs[self.active] + 0.5 * st.velocity
+            ctx["prediction"] = prediction
+            ctx["temporal_scale"] = 1.0
+            x0 = np.r_[prediction, extra]
+            x, cost = self._solve(x0, ctx, settings.iterations)
+            rms = ctx["last_rms"]
+        dofs = ctx["base"].copy()
+        dofs[self.active] = x[:A]
+        fitted = rms < 0.06
+        if fitted:
+            if st.dofs is not None:
+                st.velocity = dofs[self.active] - st.dofs[self.active]
+            st.dofs = dofs
+            st.failures = 0
+            if calibrate:
+                st.scales, st.girth = x[A:-1].copy(), float(x[-1])
+                if st.calibrated_frames >= settings.calibration_frames // 3:
+                    st.scale_sum = (st.scale_sum if st.scale_sum is not None else 0.0) + st.scales
+                    st.girth_sum += st.girth
+                st.calibrated_frames += 1
+                if st.calibrated_frames >= settings.calibration_frames:
+                    n = st.calibrated_frames - settings.calibration_frames // 3
+                    st.scale_sum = st.scale_sum / max(n, 1) * st.calibrated_frames
+                    st.girth_sum = st.girth_sum / max(n, 1) * st.calibrated_frames
+        else:
+            st.failures += 1
+            st.dofs = None if st.failures > settings.max_failures else dofs
+            if st.dofs is not None:
+                st.velocity = np.zeros(A)
+        return FitResult(dofs, float(rms * rms), float(rms), int(len(ctx["points"])), bool(fitted))
+
+    def _stature(self, ctx) -> float | None:
+        heights = ctx["points"][:, 1]
+        top = float(np.percentile(heights, 99.5))
+        return top if 1.2 < top < 2.2 else None
+
+    def reset(self) -> None:
+        """Forget the track (the next frame starts from scratch); keeps the lengths."""
+        self.state.dofs = None
+        self.state.velocity = None
+
+
+def prior_pose_term(bound, weight: float = 1.0) -> PoseTerm:
+    """A ``PoseTerm`` from the project's prior (``videomocap.prior.BoundPrior``): residuals
+    ``sqrt(2 * weight * nll)`` of the pose Gaussian with their gradient-derived Jacobian
+    (a rank-one Gauss-Newton model of the NLL)."""
+
+    def term(dofs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nll, grad = bound.pose_nll(dofs[None], gradient=True)
+        value = max(float(nll[0] - bound._const), 1e-9) * weight
+        r = np.sqrt(2.0 * value)
+        return np.array([r]), (weight * grad[0] / r)[None, :]
+
+    return term
+
+
+def with_settings(settings: DepthFitSettings, **changes) -> DepthFitSettings:
+    """A copy of ``settings`` with ``changes``."""
+    return replace(settings, **changes)

@@ -1,0 +1,301 @@
+"""The person in a depth frame: floor plane removal, a background model, connected components.
+
+``PersonSegmenter(intrinsics, floor_finder=...)`` is stateful (a static camera): ``segment(depth)``
+returns a ``Segmentation`` (the person's pixel mask and points, the floor plane, the
+world-from-camera transform). Per frame:
+
+1. back-project valid pixels (camera frame, metres);
+2. floor: a plane found once by ``floor_finder`` (RANSAC, in ``fitting.depth`` with open3d)
+   among the lower points, accepted only when its normal is within 35 degrees of the camera's
+   up (-y); points within ``floor_tolerance`` of it are removed;
+3. background: per-pixel depth of what was seen outside the tracked person (a static camera),
+   updated every frame; pixels within ``background_tolerance`` of it are removed;
+4. connected components of the rest, cut at depth jumps, and the person: the human-sized
+   component nearest the image centre on the first frame, then every component mostly inside a
+   vertical cylinder around the tracked person.
+
+Everything is numpy/scipy; the world frame it defines is Y up (the floor normal, or the
+camera's -y without a floor), X along the camera's x, Z towards the camera.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from videomocap.sources import CameraIntrinsics
+
+
+@dataclass(frozen=True)
+class Plane:
+    """A plane ``normal . x + offset = 0`` in the camera frame (metres); ``normal (3,)`` unit,
+    pointing to the camera's side (``offset > 0``)."""
+
+    normal: np.ndarray
+    offset: float
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distances ``(N,)`` metres of ``points (N, 3)``, positive on the camera's side."""
+        return points @ self.normal + self.offset
+
+
+@dataclass(frozen=True, eq=False)
+class Segmentation:
+    """One frame's person: ``mask (H, W) bool``; ``points (N, 3)`` camera frame metres (the mask's
+    valid pixels, row-major); ``pixels (N, 2)`` their ``(u, v)``; ``floor`` or None;
+    ``world_from_camera (3, 4)`` ``[R | t]`` with ``x_world = R x_camera + t``; ``found`` False
+    when no person-like region was seen."""
+
+    mask: np.ndarray
+    points: np.ndarray
+    pixels: np.ndarray
+    floor: Plane | None
+    world_from_camera: np.ndarray
+    found: bool
+
+
+def pixel_rays(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """``(x/z (W,), y/z (H,))``: the normalised image coordinates of pixel columns and rows."""
+    u = (np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx
+    v = (np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy
+    return u, v
+
+
+def backproject(depth: np.ndarray, intrinsics: CameraIntrinsics, mask: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points of a depth image: ``depth (H, W)`` metres (NaN = none) and an optional
+    ``mask (H, W) bool`` give ``(points (N, 3) float64 metres, pixels (N, 2) int (u, v))`` for the
+    valid (and masked) pixels, row-major."""
+    valid = np.isfinite(depth)
+    if mask is not None:
+        valid &= mask
+    rows, cols = np.nonzero(valid)
+    z = depth[rows, cols].astype(np.float64)
+    x = (cols - intrinsics.cx) / intrinsics.fx * z
+    y = (rows - intrinsics.cy) / intrinsics.fy * z
+    return np.stack([x, y, z], axis=1), np.stack([cols, rows], axis=1)
+
+
+def world_from_camera(floor: Plane | None) -> np.ndarray:
+    """``(3, 4)`` ``[R | t]``: world Y up (the floor normal; else the camera's -y), X along the
+    camera's x, Z towards the camera, origin on the floor below the camera (else at the camera)."""
+    if floor is None:
+        return np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, 0]])
+    up = floor.normal / np.linalg.norm(floor.normal)
+    x = np.array([1.0, 0.0, 0.0]) - up[0] * up
+    x /= np.linalg.norm(x)
+    z = np.cross(x, up)
+    rotation = np.stack([x, up, z])
+    origin = -floor.offset * up  # the camera's foot on the floor, camera frame
+    return np.concatenate([rotation, (-rotation @ origin)[:, None]], axis=1)
+
+
+def depth_edges(depth: np.ndarray, relative: float = 0.03, absolute: float = 0.03) -> np.ndarray:
+    """Pixels ``(H, W) bool`` at a depth jump to a 4-neighbour larger than
+    ``absolute + relative * z`` metres (or next to a missing reading)."""
+    z = np.where(np.isfinite(depth), depth, np.inf)
+    edge = np.zeros(depth.shape, dtype=bool)
+    for dz, a, b in ((np.abs(np.diff(z, axis=1)), np.s_[:, :-1], np.s_[:, 1:]),
+                     (np.abs(np.diff(z, axis=0)), np.s_[:-1, :], np.s_[1:, :])):
+        near = np.minimum(z[a], z[b])
+        jump = ~(dz <= absolute + relative * near)  # inf - inf is NaN: a jump too
+        edge[a] |= jump & (z[a] >= z[b])  # mark the far side: the near object keeps its rim
+        edge[b] |= jump & (z[b] > z[a])
+    return edge
+
+
+class BackgroundModel:
+    """A static camera's background: per pixel, the depth seen outside the tracked person.
+
+    ``update(depth, person)`` learns from pixels outside ``person`` (a further surface replaces a
+    nearer one: something moved away); ``is_background(depth)`` marks pixels within
+    ``tolerance + 0.01 z`` metres of a known background depth.
+    """
+
+    def __init__(self, shape: tuple[int, int], tolerance: float = 0.06):
+        self.depth = np.full(shape, np.nan, dtype=np.float32)
+        self.tolerance = float(tolerance)
+        self._filled: np.ndarray | None = None
+        self._updates = 0
+
+    def filled(self) -> np.ndarray:
+        """The background with never-seen pixels (where the person has always been) given the
+        nearest seen background depth, so the surface a person uncovers is background too."""
+        if self._filled is None or self._updates % 5 == 0:
+            known = np.isfinite(self.depth)
+            if known.all() or not known.any():
+                self._filled = self.depth
+            else:
+                _, (rows, cols) = ndimage.distance_transform_edt(~known, return_indices=True)
+                self._filled = self.depth[rows, cols]
+        return self._filled
+
+    def is_background(self, depth: np.ndarray) -> np.ndarray:
+        background = self.filled()
+        with np.errstate(invalid="ignore"):
+            return np.abs(depth - background) < self.tolerance + 0.01 * depth
+
+    def update(self, depth: np.ndarray, person: np.ndarray) -> None:
+        seen = np.isfinite(depth) & ~person
+        known = np.isfinite(self.depth)
+        with np.errstate(invalid="ignore"):
+            replace = seen & (~known | (depth > self.depth + self.tolerance))
+            blend = seen & known & (np.abs(depth - self.depth) <= self.tolerance)
+        self.depth[replace] = depth[replace]
+        self.depth[blend] = 0.8 * self.depth[blend] + 0.2 * depth[blend]
+        self._updates += 1
+        if replace.any() and self._updates % 5 != 0:
+            self._filled = None
+
+
+class PersonSegmenter:
+    """The tracked person in each depth frame of one static camera (see the module docstring).
+
+    ``floor_finder(points (N, 3)) -> Plane | None`` finds a plane among camera-frame points
+    (``fitting.depth.fit_plane_ransac``); None disables floor removal. ``background``: keep a
+    background model. ``radius``: metres around the tracked person (horizontally) that belong
+    to them. ``min_points``: the fewest pixels a person may have.
+    """
+
+    def __init__(self, intrinsics: CameraIntrinsics, *,
+                 floor_finder: Callable[[np.ndarray], Plane | None] | None = None,
+                 background: bool = True, floor_tolerance: float = 0.04, radius: float = 0.75,
+                 min_points: int = 150, floor_attempts: int = 15):
+        self.intrinsics = intrinsics
+        self.floor_finder = floor_finder
+        self.floor: Plane | None = None
+        self.floor_tolerance = float(floor_tolerance)
+        self.radius = float(radius)
+        self.min_points = int(min_points)
+        self._floor_attempts = int(floor_attempts) if floor_finder is not None else 0
+        self.background = BackgroundModel((intrinsics.height, intrinsics.width)) if background else None
+        self.centre: np.ndarray | None = None  # tracked person centre, world frame
+        self.transform = world_from_camera(None)
+
+    def _find_floor(self, points: np.ndarray) -> None:
+        self._floor_attempts -= 1
+        if len(points) < 500:
+            return
+        # the floor is below the camera: try the lower half of the points (camera y down)
+        lower = points[points[:, 1] > np.median(points[:, 1])]
+        up = np.array([0.0, -1.0, 0.0])
+        for _ in range(4):  # walls may hold more points than the floor: peel them off
+            if len(lower) < 200:
+                return
+            plane = self.floor_finder(lower)
+            if plane is None:
+                return
+            normal = plane.normal if plane.offset > 0 else -plane.normal
+            offset = abs(plane.offset)
+            if normal @ up >= np.cos(np.radians(35.0)) and offset > 0.2:
+                break
+            lower = lower[np.abs(plane.distance(lower)) > 0.05]
+        else:
+            return
+        self.floor = Plane(normal / np.linalg.norm(normal), float(offset))
+        self.transform = world_from_camera(self.floor)
+
+    def segment(self, depth: np.ndarray) -> Segmentation:
+        """The person in ``depth (H, W)`` float32 metres (NaN = none); updates the tracker."""
+        depth = np.asarray(depth, dtype=np.float32)
+        valid = np.isfinite(depth)
+        if self.floor is None and self._floor_attempts > 0:
+            step = max(1, int(np.sqrt(valid.sum() / 20000.0)))
+            sub = np.zeros_like(valid)
+            sub[::step, ::step] = valid[::step, ::step]
+            self._find_floor(backproject(depth, self.intrinsics, sub)[0])
+        candidate = valid.copy()
+        fx, fy = pixel_rays(self.intrinsics)
+        if self.floor is not None:
+            n, d = self.floor.normal, self.floor.offset
+            # distance of each pixel's point to the plane, without building the point cloud
+            height = depth * (n[0] * fx[None, :] + n[1] * fy[:, None] + n[2]) + d
+            with np.errstate(invalid="ignore"):
+                candidate &= height > self.floor_tolerance
+        if self.background is not None:
+            candidate &= ~self.background.is_background(depth)
+        candidate &= ~depth_edges(depth)
+        labels, count = ndimage.label(candidate)
+        mask = np.zeros_like(valid)
+        found = False
+        if count:
+            mask, found = self._choose(depth, labels, count, fx, fy)
+        if found:
+            # the rims cut away as depth edges belong to the person when they are near it
+            grown = ndimage.binary_dilation(mask, iterations=1) & valid & ~mask
+            if grown.any():
+                with np.errstate(invalid="ignore"):
+                    near = np.abs(depth - ndimage.grey_dilation(np.where(mask, depth, 0.0), size=3)) < 0.1
+                mask |= grown & near & (candidate | ~self._floor_or_background(depth))
+        if self.background is not None:
+            self.background.update(depth, ndimage.binary_dilation(mask, iterations=4) if found else
+                                   np.ones_like(mask))
+        points, pixels = backproject(depth, self.intrinsics, mask)
+        if found:
+            world = points @ self.transform[:, :3].T + self.transform[:, 3]
+            self.centre = np.median(world, axis=0)
+        return Segmentation(mask, points, pixels, self.floor, self.transform.copy(), found)
+
+    def _floor_or_background(self, depth: np.ndarray) -> np.ndarray:
+        out = np.zeros(depth.shape, dtype=bool)
+        if self.background is not None:
+            out |= self.background.is_background(depth)
+        if self.floor is not None:
+            fx, fy = pixel_rays(self.intrinsics)
+            n, d = self.floor.normal, self.floor.offset
+            height = depth * (n[0] * fx[None, :] + n[1] * fy[:, None] + n[2]) + d
+            with np.errstate(invalid="ignore"):
+                out |= height <= self.floor_tolerance
+        return out
+
+    def _choose(self, depth: np.ndarray, labels: np.ndarray, count: int, fx: np.ndarray, fy: np.ndarray
+                ) -> tuple[np.ndarray, bool]:
+        sizes = np.bincount(labels.ravel(), minlength=count + 1)
+        rows, cols = np.nonzero(labels)
+        lab = labels[rows, cols]
+        keep = sizes[lab] >= 20
+        rows, cols, lab = rows[keep], cols[keep], lab[keep]
+        z = depth[rows, cols].astype(np.float64)
+        points = np.stack([fx[cols] * z, fy[rows] * z, z], axis=1)
+        world = points @ self.transform[:, :3].T + self.transform[:, 3]
+        if self.centre is None:
+            best, best_score = 0, -np.inf
+            for k in np.unique(lab):
+                members = lab == k
+                if members.sum() < self.min_points:
+                    continue
+                w = world[members]
+                low, high = np.percentile(w, [2, 98], axis=0)
+                extent = high - low
+                horizontal = max(extent[0], extent[2])
+                if not (0.5 < extent[1] < 2.4 and horizontal < 1.6):
+                    continue
+                u = cols[members].mean() / self.intrinsics.width - 0.5
+                v = rows[members].mean() / self.intrinsics.height - 0.5
+                border = np.mean((cols[members] == 0) | (cols[members] == self.intrinsics.width - 1))
+                score = np.log(members.sum()) - 3.0 * np.hypot(u, v) - 10.0 * border
+                if score > best_score:
+                    best, best_score = k, score
+            if best == 0:
+                return np.zeros(depth.shape, dtype=bool), False
+            centre = np.median(world[lab == best], axis=0)
+        else:
+            centre = self.centre
+        offset = world - centre
+        inside = np.hypot(offset[:, 0], offset[:, 2]) < self.radius
+        if self.floor is None:
+            inside &= np.abs(offset[:, 1]) < 1.3
+        per_label = np.bincount(lab, weights=inside, minlength=count + 1)
+        totals = np.bincount(lab, minlength=count + 1)
+        chosen = (per_label >= 0.6 * np.maximum(totals, 1)) & (totals > 0)
+        selected = chosen[lab] & inside
+        if selected.sum() < self.min_points:
+            if self.centre is not None:
+                self.centre = None  # lost: search again next frame
+            return np.zeros(depth.shape, dtype=bool), False
+        mask = np.zeros(depth.shape, dtype=bool)
+        mask[rows[selected], cols[selected]] = True
+        return mask, True
