@@ -1,0 +1,580 @@
+"""The monocular fit: joint angles and root translation from 2D keypoints, frame by frame.
+
+``MonocularFitter(body, intrinsics, fps, prior=bound_prior)``; ``fitter.fit(keypoints)`` with
+``keypoints`` ``(K, 3)`` (x, y pixels, confidence; ``KEYPOINT_NAMES`` order) returns a
+``FrameFit``: the skeleton's dofs in the *camera-aligned world* (the camera frame turned by
+``CAMERA_FROM_WORLD``: x right, y up, z towards the camera; ``contacts.world_alignment`` later
+levels it on the floor). Each frame starts from the last one (constant-velocity prediction);
+the first frame, and any frame after a track loss, starts from a search over headings.
+
+Per frame a damped Gauss-Newton minimises (all terms squared and summed)::
+
+    sum_k  c_k rho(|project(landmark_k) - keypoint_k| / s)   confidence-weighted, Cauchy-robust
+  + lambda_pose |z(dofs)|^2_var                               the prior's pose Gaussian (optional)
+  + |x - x_predicted|^2 / sigma_t^2                           temporal (both modes)
+  + |dofs - clip(dofs)|^2 / sigma_limit^2                     ASF joint limits
+  + contact rows                                              a standing foot keeps still, on the floor
+
+over a reduced parameter set (``parameter_map``): fingers, hands, toes and the forearm twist
+are not observable from the 24 keypoints and stay at zero; the three spine bones and the two
+neck bones share one rotation each. Landmarks are those of the performer's skinned body
+(``body.Body``, DESIGN.md "Keypoints"), through ``kinematics.LandmarkKinematics``. Left/right
+label swaps of a limb pair are undone against the prediction before the solve, and the robust
+loss discounts what is left.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from videomocap.body import KEYPOINT_NAMES, Body
+from videomocap.fitting.kinematics import LandmarkKinematics
+from videomocap.skeleton import Skeleton
+
+# world (x right, y up, z to the camera) -> camera (OpenCV: x right, y down, z forward)
+CAMERA_FROM_WORLD = np.diag([1.0, -1.0, -1.0])
+
+MAX_STEP = 0.4
+_NAME = {name: k for k, name in enumerate(KEYPOINT_NAMES)}
+# Keypoint index permutation that exchanges every left and right label.
+SWAP = np.array([_NAME[n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")]
+                 for n in KEYPOINT_NAMES])
+PAIRS = [(k, int(SWAP[k])) for k in range(len(KEYPOINT_NAMES)) if SWAP[k] > k]
+FOOT_POINTS = tuple(_NAME[n] for n in ("left_heel", "left_big_toe", "right_heel", "right_big_toe"))
+TORSO = tuple(_NAME[n] for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip"))
+
+# Tied groups: bones sharing one rotation (the total split evenly between them).
+_TIED = (("lowerback", "upperback", "thorax"), ("lowerneck", "upperneck"))
+_FREE = ("head", "lclavicle", "rclavicle", "lhumerus", "rhumerus", "lradius", "rradius",
+         "lfemur", "rfemur", "ltibia", "rtibia", "lfoot", "rfoot")
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """The fitter's knobs (defaults chosen on renders of train subjects, ``scripts/bench_capture.py``).
+
+    ``pixel_std`` keypoint noise as a fraction of the person's height in pixels; ``robust``
+    the Cauchy scale in those units; ``min_confidence``, ``min_keypoints`` below which a
+    keypoint is ignored / a frame is not fitted; ``pose_weight`` of the prior's pose term;
+    ``temporal_std`` per frame at 30 fps (radians; ``translation_std`` metres); ``limit_std``
+    radians; ``contact_std`` metres; ``iterations`` per tracked frame, ``search_iterations`` per
+    heading hypothesis; ``rest_std`` radians, a weak pull of the joint angles to the rest pose;
+    ``lost_error`` median robust error (in ``pixel_std``) that counts as lost.
+    """
+
+    pixel_std: float = 0.012
+    robust: float = 3.0
+    min_confidence: float = 0.2
+    min_keypoints: int = 6
+    pose_weight: float = 0.05
+    temporal_std: float = 0.12
+    translation_std: float = 0.06
+    limit_std: float = np.radians(2.0)
+    rest_std: float = 1.5
+    contact_std: float = 0.01
+    iterations: int = 5
+    search_iterations: int = 20
+    search_headings: int = 8
+    lost_error: float = 4.0
+
+
+@dataclass
+class FrameFit:
+    """One frame's result: ``dofs`` ``(D,)`` (camera-aligned world), ``fitted`` (False: too few
+    keypoints or lost; ``dofs`` then holds the prediction), ``error`` (median normalised
+    reprojection error), ``swapped`` (pairs relabelled), ``reinitialised``, ``joint_confidence``
+    ``(J,)`` for the denoiser, ``landmarks`` ``(K, 3)`` camera-frame metres."""
+
+    dofs: np.ndarray
+    fitted: bool
+    error: float
+    swapped: int = 0
+    reinitialised: bool = False
+    joint_confidence: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    landmarks: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+
+def parameter_map(skeleton: Skeleton) -> np.ndarray:
+    """``(D, n)`` matrix ``A``: dofs = ``A @ x`` for the fitted parameters ``x`` (see module)."""
+    columns: list[dict[int, float]] = []
+    for c, (j, _) in enumerate(skeleton.channels):
+        if j == 0:
+            columns.append({c: 1.0})
+    for names in _TIED:
+        present = [n for n in names if n in skeleton.names]
+        for channel in ("rx", "ry", "rz"):
+            members = [skeleton.channels.index((skeleton.index(n), channel)) for n in present
+                       if (skeleton.index(n), channel) in skeleton.channels]
+            if members:
+                columns.append({m: 1.0 / len(members) for m in members})
+    for name in _FREE:
+        if name not in skeleton.names:
+            continue
+        j = skeleton.index(name)
+        for c, (joint, channel) in enumerate(skeleton.channels):
+            if joint == j and channel[0] == "r":
+                columns.append({c: 1.0})
+    A = np.zeros((skeleton.n_dofs, len(columns)))
+    for i, entries in enumerate(columns):
+        for c, v in entries.items():
+            A[c, i] = v
+    return A
+
+
+def person_height_px(keypoints: np.ndarray, min_confidence: float) -> float:
+    """Vertical extent of the confident keypoints ``(K, 3)`` in pixels (at least 20)."""
+    ok = keypoints[:, 2] >= min_confidence
+    if ok.sum() < 2:
+        return 100.0
+    y = keypoints[ok, 1]
+    x = keypoints[ok, 0]
+    return float(max(20.0, y.max() - y.min(), 0.5 * (x.max() - x.min())))
+
+
+class MonocularFitter:
+    """Stateful per-frame fitter (see the module docstring).
+
+    ``intrinsics``: ``(fx, fy, cx, cy)`` pixels. ``prior``: a ``prior.BoundPrior`` on
+    ``body.skeleton`` or None (no learned terms: ``--no-prior``). ``floor``: ``(normal (3,),
+    offset)`` in the camera-aligned world (height = normal . p + offset) for the contact terms,
+    or None (then contacts are off until ``set_floor``).
+    """
+
+    def __init__(self, body: Body, intrinsics: tuple[float, float, float, float], fps: float = 30.0,
+                 prior=None, settings: FitSettings | None = None):
+        self.body = body
+        self.skeleton = body.skeleton
+        self.kinematics = LandmarkKinematics(body)
+        self.fx, self.fy, self.cx, self.cy = (float(v) for v in intrinsics)
+        self.fps = float(fps)
+        self.prior = prior
+        self.settings = settings or FitSettings()
+        self.A = parameter_map(self.skeleton)
+        self.n_params = self.A.shape[1]
+        self.root_columns = [c for c, (j, _) in enumerate(self.skeleton.channels) if j == 0]
+        self.translation_columns = [c for c, (j, ch) in enumerate(self.skeleton.channels) if j == 0 and ch[0] == "t"]
+        self.heading_column = self.skeleton.channels.index((0, "ry")) if (0, "ry") in self.skeleton.channels else None
+        self._joint_params = np.flatnonzero(~np.any(self.A[self.root_columns] != 0, axis=0))
+        limits = self.skeleton.limits
+        self._limited = np.flatnonzero(np.isfinite(limits).any(axis=1))
+        # temporal std per parameter, per frame at this rate
+        scale = 30.0 / self.fps
+        param_is_translation = np.array([np.any(self.A[self.translation_columns, i]) for i in range(self.n_params)])
+        self._temporal_std = scale * np.where(param_is_translation, self.settings.translation_std,
+                                              self.settings.temporal_std)
+        rest = self.kinematics.evaluate(np.zeros(self.skeleton.n_dofs), jacobian=False)[0]
+        self._torso_m = float(np.linalg.norm(rest[list(TORSO[:2])].mean(0) - rest[list(TORSO[2:])].mean(0)))
+        self._height_m = float(rest[_NAME["head_top"], 1] - rest[list(FOOT_POINTS), 1].min())
+        self._joint_keypoints = self._observed_by()
+        self.floor: tuple[np.ndarray, float] | None = None
+        self.contacts: dict[int, np.ndarray] = {}  # keypoint -> anchor (3,), camera-aligned world
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the track: the next frame starts with a heading search."""
+        self._x: np.ndarray | None = None
+        self._x_previous: np.ndarray | None = None
+
+    def set_floor(self, normal: np.ndarray, offset: float) -> None:
+        self.floor = (np.asarray(normal, dtype=np.float64), float(offset))
+
+    def _observed_by(self) -> list[np.ndarray]:
+        """Per joint, the keypoints whose landmark moves with that joint's rotation (those held
+        by the joint's own bone or a bone below it)."""
+        skeleton = self.skeleton
+        out = []
+        for j in range(skeleton.n_joints):
+            below = set()
+            for bone, keypoint in zip(self.kinematics.bone, self.kinematics.keypoint, strict=True):
+                b = int(bone)
+                while b >= 0 and b != j:
+                    b = int(skeleton.parents[b])
+                if b == j:
+                    below.add(int(keypoint))
+            out.append(np.array(sorted(below), dtype=np.int64))
+        return out
+
+    # ------------------------------------------------------------------ one frame
+    def fit(self, keypoints: np.ndarray, contacts: dict[int, np.ndarray] | None = None) -> FrameFit:
+        """Fit one frame: ``keypoints`` ``(K, 3)`` pixels + confidence (NaN or 0 = missing).
+        ``contacts``: keypoint index -> anchor ``(3,)`` (camera-aligned world metres) held this
+        frame (None: the fitter's own causal contact tracking)."""
+        s = self.settings
+        kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
+        kp[:, 2] = np.where(kp[:, 2] >= s.min_confidence, np.clip(kp[:, 2], 0.0, 1.0), 0.0)
+        n_seen = int(np.count_nonzero(kp[:, 2]))
+        sigma = s.pixel_std * person_height_px(kp, s.min_confidence)
+        if n_seen < s.min_keypoints:
+            dofs = self._predicted_dofs()
+            self._advance(None)
+            return FrameFit(dofs, False, float("inf"), joint_confidence=np.zeros(self.skeleton.n_joints))
+        swapped = 0
+        reinit = self._x is None
+        if reinit:
+            x, err = self._search(kp, sigma)
+        else:
+            prediction = self._prediction()
+            kp, swapped = self._unswap(kp, prediction, sigma)
+            x, err = self._solve(prediction, kp, sigma, prediction, s.iterations, contacts, checked=False)
+            if err > s.lost_error:
+                x2, err2 = self._search(kp, sigma)
+                if err2 < err:
+                    x, err, reinit = x2, err2, True
+        fitted = err <= s.lost_error
+        dofs = self.A @ x
+        if fitted:
+            self._advance(x)
+        else:
+            self.reset()
+        landmarks = self.kinematics.evaluate(dofs, jacobian=False)[0] @ CAMERA_FROM_WORLD.T
+        if contacts is None and fitted:
+            self._track_contacts(landmarks @ CAMERA_FROM_WORLD)
+        confidence = np.array([kp[idx, 2].mean() if len(idx) else 0.0 for idx in self._joint_keypoints])
+        return FrameFit(dofs, bool(fitted), float(err), swapped, bool(reinit), confidence * fitted, landmarks)
+
+    def _advance(self, x: np.ndarray | None) -> None:
+        if x is None:
+            if self._x is not None:  # coast: keep the last pose, drop the velocity
+                self._x_previous = self._x
+            return
+        self._x_previous = self._x if self._x is not None else x
+        self._x = x
+
+    def _prediction(self) -> np.ndarray:
+        assert self._x is not None
+        previous = self._x_previous if self._x_previous is not None else self._x
+        return self._x + 0.5 * (self._x - previous)
+
+    def _predicted_dofs(self) -> np.ndarray:
+        if self._x is None:
+            return np.full(self.skeleton.n_dofs, np.nan)
+        return self.A @ self._x
+
+    # ------------------------------------------------------------------ contacts (causal)
+    def _track_contacts(self, world_landmarks: np.ndarray) -> None:
+        """Hold a foot point still while it stays low: anchors from this frame for the next."""
+        if self.floor is None:
+            return
+        normal, offset = self.floor
+        for k in FOOT_POINTS:
+            p = world_landmarks[k]
+            height = float(normal @ p + offset)
+            anchor = self.contacts.get(k)
+            if height < 0.04 and (anchor is None or np.linalg.norm(p - anchor) < 0.03):
+                if anchor is None:
+                    self.contacts[k] = p - (height) * normal
+            else:
+                self.contacts.pop(k, None)
+
+    # ------------------------------------------------------------------ the search
+    def _search(self, kp: np.ndarray, sigma: float) -> tuple[np.ndarray, float]:
+        """Start over: heading hypotheses at the depth that the torso (or height) implies."""
+        s = self.settings
+        start = self._root_start(kp)
+        best = (None, np.inf)
+        headings = np.linspace(0.0, 2 * np.pi, s.search_headings, endpoint=False)
+        for heading in headings:
+            x0 = np.zeros(self.n_params)
+            dofs = np.zeros(self.skeleton.n_dofs)
+            dofs[self.translation_columns] = start - self.skeleton.root_position
+            if self.heading_column is not None:
+                dofs[self.heading_column] = heading
+            x0 = np.linalg.lstsq(self.A, dofs, rcond=None)[0]
+            # plain least squares first (every keypoint is an outlier at the start), then robust
+            x, _ = self._solve(x0, kp, sigma, None, s.search_iterations // 2, {}, robust=1e6)
+            x, err = self._solve(x, kp, sigma, None, s.search_iterations - s.search_iterations // 2, {})
+            if err < best[1]:
+                best = (x, err)
+        self.contacts = {}
+        return best
+
+    def _root_start(self, kp: np.ndarray) -> np.ndarray:
+        """Root position (camera-aligned world) from the torso's (or the body's) pixel size."""
+        ok = kp[:, 2] > 0
+        torso = [k for k in TORSO if ok[k]]
+        if all(ok[list(TORSO)]):
+            size_px = np.linalg.norm(kp[list(TORSO[:2]), :2].mean(0) - kp[list(TORSO[2:]), :2].mean(0))
+            depth = self.fx * self._torso_m / max(size_px, 1.0)
+        else:
+            depth = self.fy * self._height_m / person_height_px(kp, 1e-9)
+        centre = kp[torso, :2].mean(0) if torso else kp[ok, :2].mean(0)
+        camera = np.array([(centre[0] - self.cx) / self.fx * depth, (centre[1] - self.cy) / self.fy * depth, depth])
+        return CAMERA_FROM_WORLD.T @ camera
+
+    # ------------------------------------------------------------------ swaps
+    def _unswap(self, kp: np.ndarray, x: np.ndarray, sigma: float) -> tuple[np.ndarray, int]:
+        """Relabel left/right pairs whose swapped labels fit the prediction much better."""
+        predicted = self._project(self.kinematics.evaluate(self.A @ x, jacobian=False)[0])[0]
+        out = kp.copy()
+        swaps = 0
+        for a, b in PAIRS:
+            if kp[a, 2] <= 0 or kp[b, 2] <= 0:
+                continue
+            same = np.sum((kp[a, :2] - predicted[a]) ** 2) + np.sum((kp[b, :2] - predicted[b]) ** 2)
+            cross = np.sum((kp[a, :2] - predicted[b]) ** 2) + np.sum((kp[b, :2] - predicted[a]) ** 2)
+            if cross < 0.5 * same and same - cross > (3 * sigma) ** 2:
+                out[a], out[b] = kp[b], kp[a]
+                swaps += 1
+        return out, swaps
+
+    # ------------------------------------------------------------------ the solve
+    def _project(self, world: np.ndarray, jac: np.ndarray | None = None):
+        """Pixels ``(K, 2)`` of camera-aligned world points ``(K, 3)`` (and d pixels / d dofs)."""
+        p = world @ CAMERA_FROM_WORLD.T
+        z = np.maximum(p[:, 2], 1e-3)
+        uv = np.stack([self.fx * p[:, 0] / z + self.cx, self.fy * p[:, 1] / z + self.cy], axis=1)
+        if jac is None:
+            return uv, None
+        jc = np.einsum("ab,kbd->kad", CAMERA_FROM_WORLD, jac)
+        du = (self.fx / z)[:, None] * jc[:, 0] - (self.fx * p[:, 0] / z**2)[:, None] * jc[:, 2]
+        dv = (self.fy / z)[:, None] * jc[:, 1] - (self.fy * p[:, 1] / z**2)[:, None] * jc[:, 2]
+        return uv, np.stack([du, dv], axis=1)
+
+    def _solve(self, x0: np.ndarray, kp: np.ndarray, sigma: float, prediction: np.ndarray | None,
+               iterations: int, contacts: dict[int, np.ndarray] | None, robust: float | None = None,
+               checked: bool = True) -> tuple[np.ndarray, float]:
+        """Damped Gauss-Newton from ``x0``; returns ``(x, median robust error)``.
+
+        ``checked`` (the search): Levenberg-Marquardt, a step is kept only if it lowers the cost
+        and the prior is re-linearised at every step. Unchecked (tracking, small moves): the
+        prior is linearised once at ``x0`` and every (trust-region-clipped) step is taken.
+        """
+        s = self.settings
+        robust = s.robust if robust is None else robust
+        x = x0.copy()
+        weights = kp[:, 2]
+        contacts = self.contacts if contacts is None else contacts
+        linear_prior = None
+        if not checked and self.prior is not None and s.pose_weight > 0:
+            r0, j0 = self._prior_rows(self.A @ x0, True)
+            linear_prior = (r0, j0 @ self.A, x0)
+        damping = 1e-3 if checked else 1e-4
+        robust_error = float("inf")
+        for _ in range(iterations):
+            residual, jacobian, robust_error = self._residuals(x, kp, weights, sigma, prediction, contacts, robust,
+                                                               linear_prior=linear_prior)
+            c = float(residual @ residual)
+            H = jacobian.T @ jacobian
+            g = jacobian.T @ residual
+            step = np.linalg.solve(H + damping * (np.diag(np.diag(H)) + 1e-6 * np.eye(self.n_params)), -g)
+            # trust region: no angle moves more than MAX_STEP radians, the root not MAX_STEP metres
+            largest = float(np.abs(step).max())
+            if largest > MAX_STEP:
+                step *= MAX_STEP / largest
+            if not checked:
+                x = x + step
+                continue
+            x_new = x + step
+            r_new = self._residuals(x_new, kp, weights, sigma, prediction, contacts, robust, jacobian=False)[0]
+            c_new = float(r_new @ r_new)
+            if c_new <= c:
+                x, damping = x_new, max(damping * 0.3, 1e-7)
+            else:
+                damping *= 10.0
+            if abs(c - c_new) < 1e-6 * max(c, 1.0):
+                break
+        err = self._reprojection_error(x, kp, sigma)
+        return x, err
+
+    def _reprojection_error(self, x: np.ndarray, kp: np.ndarray, sigma: float) -> float:
+        """Median reprojection error of the seen keypoints, in units of the noise scale."""
+        uv = self._project(self.kinematics.evaluate(self.A @ x, jacobian=False)[0])[0]
+        seen = kp[:, 2] > 0
+        if not seen.any():
+            return float("inf")
+        return float(np.median(np.linalg.norm(uv[seen] - kp[seen, :2], axis=1)) / sigma)
+
+    def _residuals(self, x, kp, weights, sigma, prediction, contacts, robust_scale, jacobian: bool = True,
+                   linear_prior=None):
+        s = self.settings
+        dofs = self.A @ x
+        world, jac = self.kinematics.evaluate(dofs, jacobian=jacobian)
+        uv, duv = self._project(world, jac)
+        seen = weights > 0
+        e = (uv - kp[:, :2]) / sigma  # (K, 2) in noise units
+        norm = np.linalg.norm(e, axis=1)
+        # Cauchy IRLS: residual scaled so its square is the Cauchy cost's quadratic majoriser
+        robust = 1.0 / np.sqrt(1.0 + (norm / robust_scale) ** 2)
+        w = np.sqrt(weights) * robust
+        rows = [(e * w[:, None])[seen].ravel()]
+        jrows = [((duv / sigma) * w[:, None, None])[seen].reshape(-1, dofs.size) @ self.A] if jacobian else []
+        robust_error = float(np.median(norm[seen])) if seen.any() else float("inf")
+        if linear_prior is not None:
+            r0, j0, x0 = linear_prior
+            rows.append(r0 + j0 @ (x - x0))
+            jrows.append(j0)
+        elif self.prior is not None and s.pose_weight > 0:
+            r, jr = self._prior_rows(dofs, jacobian)
+            rows.append(r)
+            if jacobian:
+                jrows.append(jr @ self.A)
+        if prediction is not None:
+            rows.append((x - prediction) / self._temporal_std)
+            if jacobian:
+                jrows.append(np.diag(1.0 / self._temporal_std))
+        # a weak pull of the joint angles towards the rest pose keeps unobserved angles finite
+        rows.append(x[self._joint_params] / s.rest_std)
+        if jacobian:
+            jrows.append(np.eye(self.n_params)[self._joint_params] / s.rest_std)
+        values = dofs[self._limited]
+        low, high = self.skeleton.limits[self._limited].T
+        excess = values - np.clip(values, low, high)
+        rows.append(excess / s.limit_std)
+        if jacobian:
+            jl = np.zeros((len(self._limited), dofs.size))
+            jl[np.arange(len(self._limited)), self._limited] = (excess != 0) / s.limit_std
+            jrows.append(jl @ self.A)
+        if self.floor is not None:
+            normal, offset = self.floor
+            for k in FOOT_POINTS:
+                anchor = contacts.get(k) if contacts else None
+                height = float(normal @ world[k] + offset)
+                if anchor is not None:
+                    rows.append((world[k] - anchor) / s.contact_std)
+                    if jacobian:
+                        jrows.append(jac[k] @ self.A / s.contact_std)
+                elif height < 0.0:  # never below the floor
+                    rows.append(np.array([height / s.contact_std]))
+                    if jacobian:
+                        jrows.append((normal @ jac[k])[None] @ self.A / s.contact_std)
+        residual = np.concatenate(rows)
+        if not jacobian:
+            return residual, None, robust_error
+        return residual, np.vstack(jrows), robust_error
+
+    def _prior_rows(self, dofs: np.ndarray, jacobian: bool):
+        """The pose prior as residuals ``sqrt(w) z / sqrt(var)`` and their Jacobian (P, D)."""
+        bound = self.prior
+        scale = np.sqrt(self.settings.pose_weight / bound.prior.var)
+        if not jacobian:
+            feats = bound.features.features(dofs)
+            z = (feats[bound.pose] - bound.prior.mean) @ bound.prior.basis
+            return z * scale, None
+        feats, blocks = bound.features.features_and_jacobian(dofs)
+        z = (feats[bound.pose] - bound.prior.mean) @ bound.prior.basis
+        if not hasattr(self, "_prior_selector"):
+            selector = np.zeros((bound.prior.n_pose, bound.features.n_features))
+            selector[:, bound.pose] = bound.prior.basis.T
+            self._prior_selector = selector
+        jz = bound.features.pullback(self._prior_selector, blocks)  # (P, D)
+        return z * scale, jz * scale[:, None]
+
+
+def with_settings(fitter: MonocularFitter, **changes) -> MonocularFitter:
+    """A fresh fitter like ``fitter`` with some settings changed (for benchmarks)."""
+    return MonocularFitter(fitter.body, (fitter.fx, fitter.fy, fitter.cx, fitter.cy), fitter.fps,
+                           fitter.prior, replace(fitter.settings, **changes))
+
+
+# ---------------------------------------------------------------------------------- whole clips
+
+
+@dataclass
+class ClipFit:
+    """A fitted clip. ``skeleton`` the performer's; ``dofs`` ``(T, D)`` in CMU's world (Y up,
+    floor y = 0); ``camera_dofs`` ``(T, D)`` in the camera-aligned world (camera-frame joints
+    are ``CAMERA_FROM_WORLD @ fk(camera_dofs)``); ``fitted`` ``(T,)``; ``reinitialised``
+    ``(T,)``; ``floor`` in the camera-aligned world; ``level`` the rotation between them."""
+
+    skeleton: Skeleton
+    dofs: np.ndarray
+    camera_dofs: np.ndarray
+    fitted: np.ndarray
+    reinitialised: np.ndarray
+    floor: tuple[np.ndarray, float]
+    level: np.ndarray
+
+    def camera_positions(self) -> np.ndarray:
+        """``(T, J, 3)`` joint positions (ASF bone ends, root) in the camera frame, metres."""
+        from videomocap.skeleton import forward_kinematics
+
+        return forward_kinematics(self.skeleton, self.camera_dofs) @ CAMERA_FROM_WORLD.T
+
+
+def run_fitter(fitter: MonocularFitter, keypoints: np.ndarray, anchors: list[dict] | None = None,
+               progress=None) -> list[FrameFit]:
+    """``fitter.fit`` over ``keypoints`` ``(T, K, 3)``; ``anchors`` per frame (or causal contacts)."""
+    results = []
+    for t in range(len(keypoints)):
+        results.append(fitter.fit(keypoints[t], None if anchors is None else anchors[t]))
+        if progress is not None:
+            progress(1)
+    return results
+
+
+def _foot_world(results: list[FrameFit]) -> np.ndarray:
+    points = np.full((len(results), len(FOOT_POINTS), 3), np.nan)
+    for t, r in enumerate(results):
+        if r.fitted:
+            points[t] = (r.landmarks @ CAMERA_FROM_WORLD)[list(FOOT_POINTS)]
+    return points
+
+
+def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float], fps: float, *,
+             skeleton: Skeleton | None = None, height_m: float = 1.70, prior=None, use_prior: bool = True,
+             estimate_bones: bool = True, contacts: bool = True, smooth: bool = True,
+             settings: FitSettings | None = None, progress=None) -> ClipFit:
+    """Offline fit of a whole clip of keypoints ``(T, K, 3)`` (pixels + confidence).
+
+    1. per-frame fit on ``skeleton`` (default: the CMU template at ``height_m``);
+    2. (``estimate_bones``) the performer's bone lengths from the clip, then refit;
+    3. (``contacts``) the floor from the feet, standing feet anchored, refit;
+    4. (``use_prior`` and ``smooth``) the prior's offline denoiser over the clip.
+
+    ``prior``: a ``MotionPrior`` (default: the shipped one when ``use_prior``). ``progress``:
+    called with a frame count as frames are fitted (three passes at most).
+    """
+    from videomocap.fitting import bones
+    from videomocap.fitting import contacts as contact_model
+
+    if skeleton is None:
+        skeleton = bones.template_skeleton(height_m)
+    if use_prior and prior is None:
+        from videomocap.prior import load_default
+
+        prior = load_default()
+    keypoints = np.asarray(keypoints, dtype=np.float64)
+
+    def fitter_for(skel: Skeleton) -> MonocularFitter:
+        bound = prior.bind(skel) if use_prior else None
+        return MonocularFitter(Body.from_skeleton(skel), intrinsics, fps, bound, settings)
+
+    fitter = fitter_for(skeleton)
+    results = run_fitter(fitter, keypoints, progress=progress)
+    if estimate_bones:
+        depth = np.array([r.landmarks[_NAME["pelvis"], 2] if r.fitted else np.nan for r in results])
+        skeleton = bones.estimate_lengths(skeleton, keypoints, depth, intrinsics[0], height_m)
+        fitter = fitter_for(skeleton)
+        results = run_fitter(fitter, keypoints, progress=progress)
+    feet = _foot_world(results)
+    floor = contact_model.estimate_floor(feet)
+    if contacts and np.isfinite(feet).any():
+        standing = contact_model.detect_contacts(feet, floor, fps)
+        anchors = contact_model.contact_anchors(feet, standing, floor, FOOT_POINTS)
+        fitter = fitter_for(skeleton)
+        fitter.set_floor(*floor)
+        results = run_fitter(fitter, keypoints, anchors, progress=progress)
+    fitted = np.array([r.fitted for r in results])
+    camera_dofs = np.array([r.dofs for r in results])
+    if use_prior and smooth and fitted.any():
+        from videomocap.prior import denoise_dofs
+
+        noisy = np.where(fitted[:, None], camera_dofs, np.nan)
+        confidence = np.array([r.joint_confidence for r in results])
+        camera_dofs = denoise_dofs(prior.bind(skeleton), noisy, fps, confidence)
+    elif not fitted.all() and fitted.any():
+        camera_dofs = _fill_gaps(camera_dofs, fitted)
+    world, level = contact_model.level_dofs(skeleton, camera_dofs, floor)
+    return ClipFit(skeleton, world, camera_dofs, fitted, np.array([r.reinitialised for r in results]), floor, level)
+
+
+def _fill_gaps(dofs: np.ndarray, fitted: np.ndarray) -> np.ndarray:
+    """Unfitted frames take the nearest fitted frame's dofs (so every AMC frame is a pose)."""
+    good = np.flatnonzero(fitted)
+    nearest = good[np.clip(np.searchsorted(good, np.arange(len(dofs))), 0, len(good) - 1)]
+    earlier = good[np.clip(np.searchsorted(good, np.arange(len(dofs))) - 1, 0, len(good) - 1)]
+    pick = np.where(np.abs(earlier - np.arange(len(dofs))) < np.abs(nearest - np.arange(len(dofs))), earlier, nearest)
+    return dofs[pick]
