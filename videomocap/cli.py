@@ -438,3 +438,75 @@ def _run_prior(args: argparse.Namespace) -> int:
     save_amc(output, motion)
     print(f"wrote {output} and {asf_out} ({motion.n_frames} frames)")
     return 0
+
+
+@subcommand
+def _add_batch(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "batch",
+        help="capture (or convert) many inputs, on this machine or a Ray cluster, resumably",
+        description="Run a per-input task (default: capture) on every input named by INPUTS (files, folders, "
+        "globs, or .txt files listing them) into OUTDIR, mirroring the inputs' tree, with one line per input "
+        "in OUTDIR/manifest.jsonl. A rerun skips inputs already done with the same options; one failing "
+        "input never stops the batch. Exit 1 if any input failed.",
+    )
+    p.add_argument("inputs", nargs="+", metavar="INPUTS", help="videos, image/depth sequence folders, .oni, "
+                   "folders of them, globs, or a .txt list")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder (created)")
+    p.add_argument("--task", default="capture", help="capture (default), decode (frames digest only) or "
+                   "export-bvh (AMC inputs)")
+    p.add_argument("--engine", choices=("local", "ray"), default="local", help="local process pool (default) or Ray")
+    p.add_argument("--address", help="ray: 'auto' or HOST:PORT of a running cluster (default: start a local one)")
+    p.add_argument("--workers", type=int, help="parallel workers (default: one per core / the cluster's CPUs)")
+    p.add_argument("--rehash", action="store_true", help="hash every input again when resuming")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    # The capture options (issue 7's names); each given one enters the task options and the resume key.
+    p.add_argument("--overlay", action="store_true", help="capture: also write STEM.overlay.mp4")
+    p.add_argument("--height-m", type=float, help="capture: performer height in metres")
+    p.add_argument("--fov-deg", type=float, help="capture: horizontal field of view guess")
+    p.add_argument("--intrinsics", help="capture: camera intrinsics JSON for every input")
+    p.add_argument("--no-prior", action="store_true", help="capture: switch the motion prior off")
+    p.add_argument("--fps", type=float, help="capture: input frame rate override; export-bvh: AMC frame rate")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other task option (JSON value, else a string); repeatable")
+
+    def run(args: argparse.Namespace) -> int:
+        import json
+        from pathlib import Path
+
+        from videomocap.batch import TASKS, run_batch
+
+        if args.task not in TASKS:
+            raise UsageError(f"--task must be one of {', '.join(TASKS)}, got {args.task!r}")
+        if args.workers is not None and args.workers < 1:
+            raise UsageError(f"--workers must be >= 1, got {args.workers}")
+        if args.address and args.engine != "ray":
+            raise UsageError("--address applies to --engine ray only")
+        options: dict = {}
+        for key in ("height_m", "fov_deg", "intrinsics", "fps"):
+            if getattr(args, key) is not None:
+                options[key] = getattr(args, key)
+        if args.intrinsics:
+            options["intrinsics"] = str(Path(args.intrinsics).resolve())
+        for key in ("overlay", "no_prior"):
+            if getattr(args, key):
+                options[key] = True
+        for text in args.option:
+            key, sep, value = text.partition("=")
+            if not sep or not key:
+                raise UsageError(f"--option takes KEY=VALUE, got {text!r}")
+            try:
+                options[key.replace("-", "_")] = json.loads(value)
+            except json.JSONDecodeError:
+                options[key.replace("-", "_")] = value
+        try:
+            summary = run_batch(args.inputs, args.output, task=args.task, options=options, engine=args.engine,
+                                workers=args.workers, address=args.address,
+                                progress=False if args.no_progress else None, rehash=args.rehash)
+        except ImportError as error:
+            raise UsageError(str(error)) from None
+        print(json.dumps(summary.to_json()) if args.json else summary.text())
+        return 1 if summary.failed else 0
+
+    p.set_defaults(func=run)

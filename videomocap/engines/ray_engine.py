@@ -1,0 +1,111 @@
+"""The Ray engine: ``call_item`` as a Ray task, at most ``workers`` in flight.
+
+``RayEngine(workers, address)``: ``address=None`` starts a local Ray (``num_cpus`` = workers,
+default the cores) and shuts it down at ``close``; ``"auto"`` or ``"HOST:PORT"`` joins a running
+cluster (``ray start --head`` on one machine, ``ray start --address HEAD:6379`` on the others)
+and leaves it running; an already initialised Ray (``ray.init`` in the caller) is used as is.
+Every node needs the same videomocap installed and the inputs and OUTDIR on a shared path.
+
+Ray reuses a worker process for many tasks of a job, so ``worker_cache`` loads a model once
+per worker process, as the local engine does. Ray's own task retries are off: a task whose
+worker died (``ray.exceptions.RayError`` on ``ray.get``) is resubmitted here, up to
+``max_retries`` times, so both engines count attempts the same way. The worker's process
+title is ``ray::videomocap_item`` while it runs an item.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from typing import Any
+
+try:
+    import ray
+except ImportError as error:  # pragma: no cover - depends on the install
+    raise ImportError("the ray engine needs Ray: pip install 'videomocap[ray]'") from error
+
+from videomocap.engines import THREAD_ENV, Engine, Outcome, call_item, default_workers
+
+
+@ray.remote(num_cpus=1, max_retries=0)
+def videomocap_item(func_path: str, item: Any, options: dict, index: int) -> Outcome:
+    return call_item(func_path, item, options, index)
+
+
+class RayEngine(Engine):
+    """Ray tasks running ``call_item``; ``workers`` caps the tasks in flight."""
+
+    name = "ray"
+
+    def __init__(self, workers: int | None = None, address: str | None = None, max_retries: int = 2):
+        self.address = address
+        self.max_retries = max_retries
+        self._owns_ray = False
+        self._running: list = []
+        if not ray.is_initialized():
+            if address is None:
+                ray.init(num_cpus=int(workers or default_workers()), include_dashboard=False,
+                         log_to_driver=False, runtime_env={"env_vars": dict(THREAD_ENV)})
+            else:
+                ray.init(address=address, log_to_driver=False, runtime_env={"env_vars": dict(THREAD_ENV)})
+            self._owns_ray = True
+        self.workers = int(workers or max(1, int(ray.cluster_resources().get("CPU", 1))))
+
+    def describe(self) -> dict:
+        return {"engine": self.name, "workers": self.workers, "address": self.address,
+                "ray": ray.__version__, "nodes": len([n for n in ray.nodes() if n.get("Alive")])}
+
+    def map(self, func_path: str, items: Iterable[Any], options: dict | None = None) -> Iterator[Outcome]:
+        options_ref = ray.put(dict(options or {}))
+        pending = iter(enumerate(items))
+        attempts: dict[int, int] = {}
+        running: dict = {}
+        retry: list[tuple[int, Any]] = []
+
+        def submit(index: int, item: Any) -> None:
+            attempts[index] = attempts.get(index, 0) + 1
+            running[videomocap_item.remote(func_path, item, options_ref, index)] = (index, item)
+
+        def refill() -> None:
+            while len(running) < self.workers:
+                if retry:
+                    submit(*retry.pop(0))
+                    continue
+                try:
+                    submit(*next(pending))
+                except StopIteration:
+                    return
+
+        try:
+            refill()
+            while running:
+                self._running = list(running)
+                done, _ = ray.wait(list(running), num_returns=1)
+                for ref in done:
+                    index, item = running.pop(ref)
+                    try:
+                        outcome = ray.get(ref)
+                    except ray.exceptions.RayError as error:
+                        if attempts[index] > self.max_retries:
+                            reason = " ".join(str(error).split())[:300]
+                            yield Outcome(index=index, attempts=attempts[index],
+                                          error=f"WorkerDied: {type(error).__name__} {attempts[index]} times: {reason}")
+                        else:
+                            retry.append((index, item))
+                        continue
+                    outcome.attempts = attempts[index]
+                    yield outcome
+                refill()
+        finally:
+            self._running = list(running)
+
+    def close(self, cancel: bool = False) -> None:
+        if cancel:
+            for ref in self._running:
+                try:
+                    ray.cancel(ref, force=True)
+                except Exception:  # noqa: BLE001 - already finished or gone
+                    pass
+        self._running = []
+        if self._owns_ray and ray.is_initialized():
+            ray.shutdown()
+        self._owns_ray = False

@@ -1,0 +1,158 @@
+"""The per-item functions the batch commands map: ``func(item, options) -> dict``.
+
+Per-input tasks (``videomocap batch``) get ``item = {"input": PATH, "outputs": {NAME: PATH}}``:
+they read the input as a stream of frames (memory flat whatever its length), write each output
+they were given atomically, and return ``frames``, ``fps``, ``fitted_fraction`` (or None),
+``timings`` (seconds per stage) and ``outputs`` (``{NAME: PATH}`` written). They must be
+deterministic: the same input and options give the same bytes in any worker.
+
+- ``capture_item``: the capture pipeline (``videomocap.capture``) on one input.
+- ``decode_item``: decode every frame and write a digest (``.frames.json``): the decode stage
+  alone, a stand-in for capture and the measure of decoding in ``scripts/bench_batch.py``.
+- ``export_bvh_item``: an AMC (ASF beside it) to BVH.
+
+Per-clip and per-shard tasks: ``prior_statistics_item`` (``item`` a ``videomocap.prior.build.Clip``
+as a dict; returns its ``PriorStatistics``), ``synth_clip_item`` (one clip rendered by
+``videomocap.synth.clip.synthesize_clip``, a renderer per worker).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from videomocap.engines import worker_cache
+
+
+def write_json(path: str | os.PathLike, value: Any) -> Path:
+    """``value`` as compact, key-sorted JSON through a temporary file and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as handle:
+            json.dump(value, handle, sort_keys=True, separators=(",", ":"))
+            handle.write("\n")
+        os.replace(temp, path)
+    except BaseException:
+        Path(temp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def decode_item(item: dict, options: dict) -> dict:
+    """Decode ``item["input"]`` frame by frame (colour and/or depth) and write, to
+    ``item["outputs"]["frames"]``, its frame count, size, fps and the sha256 of every frame's
+    pixels. Raises ``SourceError`` for an input that cannot be opened or read."""
+    import numpy as np
+
+    from videomocap.sources import open_source
+
+    start = time.perf_counter()
+    digest = hashlib.sha256()
+    frames = 0
+    width = height = 0
+    with open_source(item["input"]) as source:
+        fps = source.fps
+        for frame in source:  # one frame in memory at a time
+            for image in (frame.color, frame.depth):
+                if image is not None:
+                    digest.update(np.ascontiguousarray(image).tobytes())
+            width, height = frame.size
+            frames += 1
+    decode_s = time.perf_counter() - start
+    if frames == 0:
+        from videomocap.errors import SourceError
+
+        raise SourceError(f"{item['input']}: no frame decoded")
+    out = item["outputs"]["frames"]
+    write_json(out, {"input": Path(item["input"]).name, "frames": frames, "fps": fps, "width": width,
+                     "height": height, "pixels_sha256": digest.hexdigest()})
+    return {"frames": frames, "fps": fps, "fitted_fraction": None, "timings": {"decode_s": decode_s},
+            "outputs": {"frames": out}}
+
+
+def export_bvh_item(item: dict, options: dict) -> dict:
+    """``item["input"]`` (an AMC, the ASF beside it or ``options["asf"]``) to
+    ``item["outputs"]["bvh"]`` at ``options["scale"]`` BVH units per metre (default 100)."""
+    from videomocap.bvh import write_bvh
+    from videomocap.skeleton import find_asf, load_amc, load_asf
+
+    start = time.perf_counter()
+    asf = options.get("asf") or find_asf(item["input"])
+    skeleton = worker_cache(("asf", str(asf)), lambda: load_asf(asf))
+    motion = load_amc(item["input"], skeleton, options.get("fps"))
+    read_s = time.perf_counter() - start
+    out = item["outputs"]["bvh"]
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    write_bvh(out, motion, scale=float(options.get("scale", 100.0)))
+    return {"frames": motion.n_frames, "fps": motion.fps, "fitted_fraction": None,
+            "timings": {"read_s": read_s, "write_s": time.perf_counter() - start - read_s},
+            "outputs": {"bvh": out}}
+
+
+def prior_statistics_item(item: dict, options: dict) -> dict:
+    """The ``PriorStatistics`` of one clip: ``item`` has ``amc``, ``asf``, ``fps``, ``subject``
+    (a ``videomocap.prior.build.Clip``); ``options["joints"]`` picks the joints (default CMU's).
+    Returns ``{"subject", "statistics", "frames", "timings"}``."""
+    from videomocap.prior.build import Clip, file_statistics
+
+    start = time.perf_counter()
+    clip = Clip(Path(item["amc"]), Path(item["asf"]), float(item["fps"]), str(item["subject"]))
+    joints = options.get("joints")
+    stats = file_statistics(clip, tuple(joints)) if joints else file_statistics(clip)
+    return {"subject": clip.subject, "statistics": stats, "frames": stats.n,
+            "timings": {"statistics_s": time.perf_counter() - start}}
+
+
+def synth_clip_item(item: dict, options: dict) -> dict:
+    """Render one clip with ``synthesize_clip(item["asf"], item["amc"], item["output"],
+    **options)`` (``options``: its keyword arguments; ``item["seed"]`` overrides the seed), one
+    ``Renderer`` per worker. Returns the annotation path and the number of images."""
+    from videomocap.synth.clip import synthesize_clip
+    from videomocap.synth.render import Renderer
+
+    start = time.perf_counter()
+    renderer = worker_cache("synth.renderer", Renderer)
+    kwargs = dict(options)
+    if "seed" in item:
+        kwargs["seed"] = int(item["seed"])
+    if "modalities" in kwargs:
+        kwargs["modalities"] = tuple(kwargs["modalities"])
+    path = synthesize_clip(item["asf"], item["amc"], item["output"], renderer=renderer, **kwargs)
+    images = len(json.loads(Path(path).read_text())["images"])
+    return {"frames": images, "outputs": {"annotations": str(path)},
+            "timings": {"render_s": time.perf_counter() - start}}
+
+
+def decode_versions(options: dict) -> dict:
+    """What decides ``decode_item``'s output: OpenCV's version (its FFmpeg decodes)."""
+    import cv2
+
+    return {"opencv": cv2.__version__}
+
+
+def capture_item(item: dict, options: dict) -> dict:
+    """The capture pipeline on one input (``videomocap.capture``; depth inputs go to
+    ``videomocap.capture_depth``), writing ``amc``, ``asf``, ``joints`` and, when asked,
+    ``overlay``."""
+    try:
+        from videomocap import capture
+    except ImportError as error:
+        raise RuntimeError("videomocap.capture is not installed in this worker") from error
+    return capture.batch_item(item, options)
+
+
+def capture_versions(options: dict) -> dict:
+    """The versions that decide a capture's output (models' sha256 and libraries)."""
+    try:
+        from videomocap import capture
+    except ImportError:
+        return {"capture": None}
+    versions = getattr(capture, "versions", None)
+    return versions(options) if versions else {}
