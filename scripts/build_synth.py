@@ -99,8 +99,9 @@ def build_shard(out: Path, modality: str, split: str, shard: int, size: int, see
                 camera = sample.crop_around(full, truth.pixels[keep], rng, width, height, scale=(1.0, 1.6))
             else:
                 camera = sample.crop_around(full, truth.pixels, rng, width, height)
-            image, parts, depth, occluder = sample.render_colour(renderer, body, dofs, camera, rng)
-            write_image(out / "images" / f"{name}.jpg", image, quality=int(rng.integers(75, 95)))
+            image, parts, depth, occluder = sample.render_colour(renderer, body, dofs, camera, rng, jpeg=False)
+            # the stored JPEG is the compression artefact: quality drawn over webcam/internet range
+            write_image(out / "images" / f"{name}.jpg", image, quality=int(rng.integers(40, 95)))
         else:
             camera = cameras.kinect(rng, centre)
             image, depth, parts = sample.render_depth(renderer, body, dofs, camera, rng)

@@ -228,7 +228,7 @@ def shaped_vertices(shape: Shape, assets: MeshAssets | None = None) -> np.ndarra
     vertices = assets.vertices.copy()
     for name, weight in shape.target_weights().items():
         index, offset = _target(name)
-        np.add.at(vertices, index, weight * offset)
+        vertices[index] += weight * offset  # a target lists each vertex once
     return vertices
 
 
@@ -345,8 +345,10 @@ def _asf_weights(assets: MeshAssets, vertices: np.ndarray, forearm_split: dict[s
 
 def _top_influences(weights: np.ndarray, k: int = N_INFLUENCES) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` largest weights per row, renormalised: (indices (V, k) int32, weights (V, k))."""
-    index = np.argsort(-weights, axis=1)[:, :k]
+    index = np.argpartition(-weights, k - 1, axis=1)[:, :k]
     top = np.take_along_axis(weights, index, axis=1)
+    order = np.argsort(-top, axis=1)  # largest first
+    index, top = np.take_along_axis(index, order, axis=1), np.take_along_axis(top, order, axis=1)
     return index.astype(np.int32), top / top.sum(axis=1, keepdims=True)
 
 
@@ -365,9 +367,9 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals ``(V, 3)`` of a triangle mesh (unit; zero for unused vertices)."""
     tri = vertices[faces]
     face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normals = np.zeros_like(vertices)
-    for corner in range(3):
-        np.add.at(normals, faces[:, corner], face_normals)
+    normals = np.stack([
+        sum(np.bincount(faces[:, corner], face_normals[:, axis], minlength=len(vertices)) for corner in range(3))
+        for axis in range(3)], axis=1)
     return normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
 
 

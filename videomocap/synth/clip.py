@@ -77,7 +77,8 @@ def synthesize_clip(asf: str | Path, amc: str | Path, out_dir: str | Path, *, mo
     """Render the clip ``amc`` of skeleton ``asf`` (every ``every``-th frame) into ``out_dir``
     and return the path of its ``annotations.json``. One random body (shape, outfit, light) and
     one static camera per clip, drawn from ``seed``: a webcam for colour, a Kinect (320 x 240
-    depth, the same pose for colour) when depth is asked for. Raises ``ValueError`` for an
+    depth, the same pose for colour) when depth is asked for; colour then keeps the depth
+    camera's 4:3 field of view at ``width`` (its height is ``width * 3 / 4``). Raises ``ValueError`` for an
     unknown modality, ``FormatError`` for a bad ASF/AMC."""
     unknown = set(modalities) - set(MODALITIES)
     if unknown or not modalities:

@@ -127,11 +127,11 @@ def scene_triangles(rng: np.random.Generator, camera: Camera, person: np.ndarray
 
 
 def render_colour(renderer: Renderer, body: Body, dofs: np.ndarray, camera: Camera, rng: np.random.Generator,
-                  appearance: Appearance | None = None, *, occluders: bool = True, degrade: bool = True
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  appearance: Appearance | None = None, *, occluders: bool = True, degrade: bool = True,
+                  jpeg: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Colour sample: ``(image (H, W, 3) uint8, parts (H, W) uint8, clean depth (H, W), occluder
     mask (H, W) bool)``: the lit body over a background photo, maybe an occluder, camera
-    artefacts."""
+    artefacts (``jpeg=False`` leaves compression to the caller that writes a JPEG anyway)."""
     appearance = appearance or looks.random_appearance(rng)
     renderer.set_body(body)
     out = renderer.render(camera, body.bone_transforms(dofs), appearance, colour=True, parts=True)
@@ -148,7 +148,7 @@ def render_colour(renderer: Renderer, body: Body, dofs: np.ndarray, camera: Came
         mask, texture = looks.random_occluder(rng, camera.width, camera.height, person_box(np.zeros((1, 2)), out.depth))
         image = np.where(mask[..., None], texture, image)
     if degrade:
-        image = degrade_colour(image, rng)
+        image = degrade_colour(image, rng, jpeg=jpeg)
     parts = np.where(mask, 255, out.parts).astype(np.uint8)
     return image, parts, out.depth, mask
 

@@ -58,26 +58,28 @@ def kinect_depth(depth: np.ndarray, fx: float, rng: np.random.Generator, *, nois
         grow = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         holes |= edge | (grow & (rng.uniform(size=(h, w)) < edge_holes))
     if grazing_cos > 0:
-        cos = _view_cosine(filled, fx)
+        cos = _view_cosine(filled, fx, gx, gy)
         holes |= valid & (cos < grazing_cos * rng.uniform(0.5, 1.5, size=(h, w)))
     speckle = rng.uniform(size=(h, w)) < 0.002
     holes |= cv2.dilate(speckle.astype(np.uint8), np.ones((2, 2), np.uint8)).astype(bool)
     return np.where(holes, np.nan, out).astype(np.float32)
 
 
-def _view_cosine(depth: np.ndarray, fx: float) -> np.ndarray:
-    """|cos| of the angle between the surface normal and the viewing ray, per pixel (approx.)."""
+def _view_cosine(depth: np.ndarray, fx: float, gx: np.ndarray | None = None, gy: np.ndarray | None = None
+                 ) -> np.ndarray:
+    """|cos| of the angle between the surface normal and the viewing ray per pixel ``(H, W)``,
+    from depth gradients (``gx``, ``gy`` per pixel, computed if not given); principal point
+    at the image centre."""
     h, w = depth.shape
-    gy, gx = np.gradient(depth)
-    # normal of z(u, v) in camera units: (-dz/dx, -dz/dy, 1) with dx = z/fx per pixel
-    px = depth / fx
-    n = np.stack([-gx / px, -gy / px, np.ones_like(depth)], axis=-1)
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    u = (np.arange(w) - (w - 1) / 2.0) / fx
-    v = (np.arange(h) - (h - 1) / 2.0) / fx
-    ray = np.stack(np.broadcast_arrays(u[None, :], v[:, None], np.ones((h, w))), axis=-1)
-    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
-    return np.abs(np.sum(n * ray, axis=-1))
+    if gx is None or gy is None:
+        gy, gx = np.gradient(depth)
+    # normal of z(u, v): (-dz/dx, -dz/dy, 1) with dx = z / fx per pixel; ray (x/z, y/z, 1)
+    k = fx / np.maximum(depth, 1e-6)
+    nx, ny = -gx * k, -gy * k
+    rx = ((np.arange(w, dtype=np.float32) - (w - 1) / 2.0) / fx)[None, :]
+    ry = ((np.arange(h, dtype=np.float32) - (h - 1) / 2.0) / fx)[:, None]
+    dot = nx * rx + ny * ry + 1.0
+    return np.abs(dot) / np.sqrt((nx * nx + ny * ny + 1.0) * (rx * rx + ry * ry + 1.0))
 
 
 def depth_to_png16(depth: np.ndarray) -> np.ndarray:
@@ -103,7 +105,8 @@ def degrade_colour(image: np.ndarray, rng: np.random.Generator, *, jpeg: bool = 
     gamma = rng.uniform(0.8, 1.25)
     out = 255.0 * (np.clip(out, 0, 255) / 255.0) ** gamma * rng.uniform(0.85, 1.15)
     sigma = rng.uniform(0.0, 6.0)
-    out += rng.normal(0.0, 1.0, out.shape).astype(np.float32) * (sigma + 0.02 * np.sqrt(np.maximum(out, 0)) * sigma)
+    noise = rng.standard_normal(out.shape, dtype=np.float32)
+    out += noise * np.float32(sigma) * (1.0 + 0.02 * np.sqrt(np.maximum(out, 0)))
     out = np.clip(out, 0, 255).astype(np.uint8)
     if jpeg:
         ok, data = cv2.imencode(".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(35, 95))])
