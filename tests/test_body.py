@@ -151,3 +151,23 @@ def test_missing_bones_are_refused(clip):
     skeleton = clip[0]
     with pytest.raises(ValueError, match="lacks CMU bones"):
         Body.from_skeleton(dataclasses.replace(skeleton, names=skeleton.names[:-1] + ("x",)))
+
+
+def test_hair_proxies_ride_on_the_head(clip):
+    skeleton, dofs = clip
+    from videomocap.body import HAIR, HAIR_STYLES
+
+    bald = Body.from_skeleton(skeleton)
+    for style in HAIR_STYLES:
+        body = Body.from_skeleton(skeleton, hair=style)
+        hair = body.materials == HAIR
+        assert hair.sum() > 1000 and len(body.bind_vertices) == len(bald.bind_vertices) + hair.sum()
+        assert body.faces.max() < len(body.bind_vertices)
+        # the hair is skinned mostly by the head and sits around it, within ~25 cm of head_top
+        head = PART_NAMES.index("head")
+        assert np.mean(body.part_labels[hair] == head) > 0.6
+        posed = body.skin(dofs)
+        top = body.landmarks(dofs)[:, KEYPOINT_NAMES.index("head_top")]
+        assert np.percentile(np.linalg.norm(posed[:, hair] - top[:, None], axis=-1), 90) < 0.35
+    with pytest.raises(ValueError, match="hair style"):
+        Body.from_skeleton(skeleton, hair="mohawk")

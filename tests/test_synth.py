@@ -33,7 +33,7 @@ def renderer():
 def clip(cmu_dir, data_dir):
     skeleton = load_asf(cmu_dir / "02" / "02.asf.gz")
     motion = load_amc(cmu_dir / "02" / "02_01.amc.gz", skeleton).grounded()
-    body = Body.from_skeleton(skeleton, Shape.random(np.random.default_rng(5)))
+    body = Body.from_skeleton(skeleton, Shape.random(np.random.default_rng(5)), hair="bob02")
     return body, motion
 
 

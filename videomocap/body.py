@@ -67,6 +67,8 @@ N_BODY_VERTICES = 13380  # vertices 0..13379 are the skin (group "body"); the re
 SURFACE_GROUPS = ("body", "helper-l-eye", "helper-r-eye")
 SURFACE_VERTICES = np.r_[0:N_BODY_VERTICES, 14598:14742]
 N_INFLUENCES = 4
+SKIN, EYE, HAIR = 0, 1, 2  # Body.materials
+HAIR_STYLES = ("short02", "bob02", "ponytail01")  # MakeHuman hair proxies in body/proxies (CC0)
 
 # Keypoint tolerance (metres) behind the visible surface before a point counts as occluded:
 # surface landmarks sit on the skin, joint centres inside a limb.
@@ -448,7 +450,8 @@ class Body:
       of the mesh: the skin, then the eyeballs); ``face_uvs (F, 3)`` into
       ``uvs (U, 2)`` (texture coordinates, v up);
     * ``influences (V, 4)`` int indices into ``skeleton.names`` and ``influence_weights (V, 4)``
-      (summing to 1); ``part_labels (V,)`` int index into ``PART_NAMES``;
+      (summing to 1); ``part_labels (V,)`` int index into ``PART_NAMES``; ``materials (V,)``
+      ``SKIN``, ``EYE`` or ``HAIR`` (a hair proxy's vertices come after the eyes);
     * ``bind (J, 3, 4)``: per bone ``[A_k S_k | -A_k S_k mesh_start_k]``, the map from mesh
       A-pose to the bone's ASF rest frame (relative to its start); ``segment_vectors (J, 3)``
       the mesh segment of each bone after that map (``= length_k direction_k`` unless free).
@@ -471,13 +474,18 @@ class Body:
     capsule_local: np.ndarray  # (C, 2, 4) homogeneous bind-space end points
     capsule_radii: np.ndarray  # (C,) metres
     girth_scale: float
+    materials: np.ndarray  # (V,) int: SKIN, EYE or HAIR
+    hair: str | None  # HAIR_STYLES name or None
     bone_along: np.ndarray = field(repr=False)  # (V,) position along the vertex's part, 0..1
 
     @classmethod
-    def from_skeleton(cls, skeleton: Skeleton, shape: Shape | None = None) -> Body:
+    def from_skeleton(cls, skeleton: Skeleton, shape: Shape | None = None, hair: str | None = None) -> Body:
         """Fit the MakeHuman mesh with ``shape`` (default: MakeHuman's average human) to
-        ``skeleton`` (any CMU ASF skeleton, any bone lengths). Raises ``ValueError`` if the
-        skeleton lacks one of the 31 CMU bones."""
+        ``skeleton`` (any CMU ASF skeleton, any bone lengths), with a ``hair`` proxy from
+        ``HAIR_STYLES`` (appended to the surface, ``materials == HAIR``) or none. Raises
+        ``ValueError`` if the skeleton lacks one of the 31 CMU bones or the style is unknown."""
+        if hair is not None and hair not in HAIR_STYLES:
+            raise ValueError(f"unknown hair style {hair!r}; choose from {HAIR_STYLES}")
         shape = shape or Shape()
         missing = [name for name in PART_NAMES if name not in skeleton.names]
         if missing:
@@ -520,7 +528,20 @@ class Body:
             segment_vectors[j] = linear @ vector
 
         dense = _asf_weights(assets, vertices, split)
+        skin_vertices = vertices[SURFACE_VERTICES]
+        remap = np.full(len(vertices), -1, dtype=np.int64)
+        remap[SURFACE_VERTICES] = np.arange(len(SURFACE_VERTICES))
+        faces, face_uvs, uvs = remap[assets.faces], assets.face_uvs, assets.uvs
         skin_dense = dense[SURFACE_VERTICES]
+        materials = np.where(np.arange(len(skin_vertices)) < N_BODY_VERTICES, SKIN, EYE)
+        if hair is not None:
+            p_vertices, p_faces, p_uvs, p_face_uvs, p_dense = _fit_proxy(hair, vertices, dense)
+            faces = np.concatenate([faces, p_faces + len(skin_vertices)])
+            face_uvs = np.concatenate([face_uvs, p_face_uvs + len(uvs)])
+            uvs = np.concatenate([uvs, p_uvs])
+            skin_vertices = np.concatenate([skin_vertices, p_vertices])
+            skin_dense = np.concatenate([skin_dense, p_dense])
+            materials = np.concatenate([materials, np.full(len(p_vertices), HAIR)])
         columns, top = _top_influences(skin_dense)
         influences = np.asarray(joints, dtype=np.int32)[columns]
         part_labels = np.argmax(skin_dense, axis=1)
@@ -540,10 +561,6 @@ class Body:
                     landmark_weights[k, joints[col], :3] += c * w * vertices[vertex]
                     landmark_weights[k, joints[col], 3] += c * w
 
-        skin_vertices = vertices[SURFACE_VERTICES]
-        remap = np.full(len(vertices), -1, dtype=np.int64)
-        remap[SURFACE_VERTICES] = np.arange(len(SURFACE_VERTICES))
-        faces = remap[assets.faces]
         normals = _vertex_normals(skin_vertices, faces)
         # position along each vertex's part segment, 0 at its start, 1 at its end (for garments)
         starts = np.array([segments[name][0] for name in PART_NAMES])
@@ -554,7 +571,7 @@ class Body:
 
         body = cls(
             skeleton=skeleton, shape=shape, bind_vertices=skin_vertices, bind_normals=normals,
-            faces=faces, face_uvs=assets.face_uvs, uvs=assets.uvs, influences=influences,
+            faces=faces, face_uvs=face_uvs, uvs=uvs, influences=influences, materials=materials, hair=hair,
             influence_weights=top, part_labels=part_labels, bind=bind, segment_vectors=segment_vectors,
             landmark_weights=landmark_weights, capsule_bones=np.zeros(0, dtype=np.int64),
             capsule_local=np.zeros((0, 2, 4)), capsule_radii=np.zeros(0), girth_scale=girth,
@@ -631,6 +648,53 @@ class Body:
         return self.skin(np.zeros(self.skeleton.n_dofs))
 
 
+def _fit_proxy(name: str, vertices: np.ndarray, dense: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A MakeHuman proxy fitted to the (shaped) mesh by its ``.mhclo``: each proxy vertex is
+    ``sum w_i V[v_i] + offset * s`` (s: the mesh's extent between the ``*_scale`` reference
+    vertices over the factor), skinned with the same blend of the base weights. Returns
+    (vertices (N, 3) m, triangles (F, 3), uvs (U, 2), face uvs (F, 3), weights (N, J))."""
+    folder = body_dir() / "proxies" / name
+    refs, coefs, offsets, scales, in_verts = [], [], [], {}, False
+    for line in _read_text(folder / f"{name}.mhclo.gz").splitlines():
+        words = line.split()
+        if not words or words[0].startswith("#"):
+            continue
+        if words[0] in ("x_scale", "y_scale", "z_scale"):
+            scales[words[0][0]] = (int(words[1]), int(words[2]), float(words[3]))
+        elif words[0] == "verts":
+            in_verts = True
+        elif in_verts and len(words) == 9:
+            refs.append([int(w) for w in words[:3]])
+            coefs.append([float(w) for w in words[3:6]])
+            offsets.append([float(w) for w in words[6:9]])
+        elif in_verts and len(words) == 1 and words[0].lstrip("-").isdigit():
+            refs.append([int(words[0])] * 3)
+            coefs.append([1.0, 0.0, 0.0])
+            offsets.append([0.0, 0.0, 0.0])
+        elif words[0] == "delete_verts":  # its index lists are not proxy vertices
+            in_verts = False
+    refs, coefs, offsets = np.asarray(refs), np.asarray(coefs), np.asarray(offsets)
+    s = np.array([abs(vertices[scales[a][0], i] - vertices[scales[a][1], i]) / scales[a][2]
+                  for i, a in enumerate("xyz")])  # offsets are in mesh units: offset * (extent in m / factor) is metres
+    fitted = np.einsum("nk,nki->ni", coefs, vertices[refs]) + offsets * s
+    weights = np.einsum("nk,nkj->nj", coefs, dense[refs])
+    weights = np.maximum(weights, 0.0)
+    weights /= weights.sum(axis=1, keepdims=True)
+    uvs, faces, face_uvs = [], [], []
+    for line in _read_text(folder / f"{name}.obj.gz").splitlines():
+        if line.startswith("vt "):
+            uvs.append([float(x) for x in line.split()[1:3]])
+        elif line.startswith("f "):
+            corners = [c.split("/") for c in line.split()[1:]]
+            v = [int(c[0]) - 1 for c in corners]
+            t = [int(c[1]) - 1 if len(c) > 1 and c[1] else 0 for c in corners]
+            for i in range(1, len(v) - 1):
+                faces.append([v[0], v[i], v[i + 1]])
+                face_uvs.append([t[0], t[i], t[i + 1]])
+    return fitted, np.asarray(faces), np.asarray(uvs) if uvs else np.zeros((1, 2)), np.asarray(face_uvs), weights
+
+
 def _fit_capsules(body: Body, joints: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Capsules per part in bind space: PCA axis of the part's vertices, the 5-95 % span along
     it and the median distance from it; torso and pelvis parts split into left and right."""
@@ -641,7 +705,7 @@ def _fit_capsules(body: Body, joints: list[int]) -> tuple[np.ndarray, np.ndarray
     for column, name in enumerate(PART_NAMES):
         if name in skip_parts:
             continue
-        members = np.flatnonzero(body.part_labels == column)
+        members = np.flatnonzero((body.part_labels == column) & (body.materials == SKIN))
         groups = [members]
         if name in split_parts:
             groups = [members[rest[members, 0] >= 0.0], members[rest[members, 0] < 0.0]]

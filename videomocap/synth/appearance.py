@@ -91,6 +91,8 @@ def random_appearance(rng: np.random.Generator) -> Appearance:
         rules[index, :2] = garment, cut
         if name in ("root", "lowerback", "upperback") or bare == "hipjoint":
             rules[index, 2] = 1.0  # split by the waist line
+        elif name in ("thorax", "lowerneck") or bare == "clavicle":
+            rules[index, 2] = 2.0  # split by the collar line
     colour_a = np.stack([np.zeros(3)] + [_random_colour(rng) for _ in range(3)])
     colour_b = np.stack([np.zeros(3)] + [np.clip(c * rng.uniform(0.3, 1.6) + rng.normal(0, 0.1, 3), 0, 1)
                                          for c in colour_a[1:]])
@@ -104,6 +106,7 @@ def random_appearance(rng: np.random.Generator) -> Appearance:
         skin=skin, skin_tint=tint, rules=rules, colour_a=colour_a, colour_b=colour_b, pattern=pattern,
         hair_colour=hair, hair_on=bool(rng.uniform() < 0.9), light_dir=light / np.linalg.norm(light),
         light_colour=light_colour, ambient=float(rng.uniform(0.25, 0.6)), waist=float(rng.uniform(0.1, 0.22)),
+        collar=float(rng.uniform(0.52, 0.6)),
     )
 
 

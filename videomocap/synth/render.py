@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from videomocap.body import N_BODY_VERTICES, PART_NAMES, Body
+from videomocap.body import EYE, HAIR, N_BODY_VERTICES, PART_NAMES, Body
 from videomocap.synth.cameras import Camera
 
 BACKGROUND_LABEL = 255
@@ -75,6 +75,7 @@ uniform vec3 light_dir;         // camera frame, unit, towards the light
 uniform vec3 light_colour;
 uniform float ambient;
 uniform float waist;            // mesh A-pose height (m) of the shirt / trousers line
+uniform float collar;           // mesh A-pose height (m) of the collar
 in vec3 v_normal;
 in vec2 v_uv;
 in float v_z;
@@ -90,7 +91,8 @@ void main() {
     vec3 base = texture(skin, v_uv).rgb * skin_tint;
     vec4 rule = rules[v_part];
     int g = int(rule.x + 0.5);
-    if (rule.z > 0.5) g = v_bind.y < waist ? 2 : 1;  // torso parts: trousers below the waist line
+    if (rule.z > 1.5) g = (v_bind.y < collar || abs(v_bind.x) > 0.11) ? 1 : 0;  // shirt below the collar
+    else if (rule.z > 0.5) g = v_bind.y < waist ? 2 : 1;  // torso parts: trousers below the waist line
     if (g > 0 && v_along <= rule.y) {
         vec2 pat = pattern[g];
         float t = 0.0;
@@ -100,7 +102,8 @@ void main() {
         else if (pat.x > 2.5) t = 0.5 * hash(floor(v_bind / pat.y));
         base = mix(colour_a[g], colour_b[g], t);
     }
-    if (v_scalp > 1.5) base = v_scalp > 2.5 ? vec3(0.12, 0.08, 0.05) : vec3(0.85, 0.83, 0.8);  // iris, sclera
+    if (v_scalp > 3.5) base = hair_colour * (0.8 + 0.4 * hash(floor(v_bind * 400.0)));  // hair proxy
+    else if (v_scalp > 1.5) base = v_scalp > 2.5 ? vec3(0.12, 0.08, 0.05) : vec3(0.85, 0.83, 0.8);  // iris, sclera
     else if (hair_on > 0.5 && v_scalp > 0.5) base = hair_colour * (0.85 + 0.3 * hash(floor(v_bind * 300.0)));
     vec3 n = normalize(v_normal);
     if (!gl_FrontFacing) n = -n;
@@ -178,7 +181,7 @@ def body_vertex_table(body: Body) -> tuple[np.ndarray, np.ndarray]:
     table[:, 12:16] = body.influence_weights[v]
     table[:, 16] = body.part_labels[v]
     table[:, 17] = body.bone_along[v]
-    table[:, 18] = body_scalp_mask(body)[v] + 2.0 * _eye_material(body)[v]
+    table[:, 18] = body_scalp_mask(body)[v] + 2.0 * _eye_material(body)[v] + 4.0 * (body.materials[v] == HAIR)
     return table, triangles
 
 
@@ -201,7 +204,7 @@ def _seams(faces: np.ndarray, face_uvs: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 def _eye_material(body: Body) -> np.ndarray:
     """``(V,)`` 0 off the eyes, 1 sclera, 1.5 iris (the front cap of each eyeball)."""
-    eye = np.arange(len(body.bind_vertices)) >= N_BODY_VERTICES
+    eye = body.materials == EYE
     out = eye.astype(np.float64)
     for side in (1.0, -1.0):
         ball = eye & (np.sign(body.bind_vertices[:, 0]) == side)
@@ -241,7 +244,8 @@ class Appearance:
     ``skin (H, W, 3) uint8`` a skin UV atlas; ``skin_tint (3,)``; ``rules (31, 4)`` per part
     garment id and cut; ``colour_a``/``colour_b (4, 3)`` garment colours (id 0 unused);
     ``pattern (4, 2)`` kind and period; hair; light direction (camera frame) and colour;
-    ``waist`` the height (m, mesh A-pose) of the shirt/trousers line on parts with ``rules[:, 2]`` set.
+    ``waist`` the height (m, mesh A-pose) of the shirt/trousers line on parts with ``rules[:, 2] == 1``,
+    ``collar`` that of the collar on parts with ``rules[:, 2] == 2`` (the neck base is at ~0.6 m).
     """
 
     skin: np.ndarray
@@ -256,6 +260,7 @@ class Appearance:
     light_colour: np.ndarray
     ambient: float
     waist: float = 0.16
+    collar: float = 0.57
 
 
 class Renderer:
@@ -364,6 +369,7 @@ class Renderer:
                 program["light_colour"].value = tuple(float(x) for x in appearance.light_colour)
                 program["ambient"].value = float(appearance.ambient)
                 program["waist"].value = float(appearance.waist)
+                program["collar"].value = float(appearance.collar)
             self._body_vao.render()
         if scene is not None and len(scene):
             sp = self._scene_program
