@@ -250,6 +250,7 @@ class DepthFitSettings:
     iterations: int = 5
     init_iterations: int = 15
     init_headings: int = 8
+    facing_preference: float = 0.3
     data_std: float = 0.015
     huber: float = 0.03
     outlier: float = 0.2
@@ -668,6 +669,10 @@ class DepthFitter:
                 start[ry] = heading + 2 * np.pi * k / settings.init_headings
                 x0 = np.r_[start[self.active], extra]
                 x, cost = self._solve(x0, ctx, settings.init_iterations)
+                # front and back fit depth almost equally well: prefer facing the sensor (how
+                # people start a Kinect take) unless another heading fits clearly better
+                turn = 2 * np.pi * k / settings.init_headings
+                cost *= 1.0 + settings.facing_preference * (1.0 - np.cos(turn)) / 2.0
                 if best is None or cost < best[1]:
                     best = (x, cost, ctx["last_rms"])
             x, cost, rms = best

@@ -21,10 +21,12 @@ _AXIS = {"x": 0, "y": 1, "z": 2}
 
 
 class LandmarkKinematics:
-    """``LandmarkKinematics(body)``; ``evaluate(dofs)`` gives landmarks ``(K, 3)`` metres (world
-    frame) and, with ``jacobian=True``, their derivative ``(K, 3, D)`` w.r.t. the dofs."""
+    """``LandmarkKinematics(body, extra)``; ``evaluate(dofs)`` gives landmarks ``(K + E, 3)``
+    metres (world frame) and, with ``jacobian=True``, their derivative ``(K + E, 3, D)`` w.r.t.
+    the dofs. ``extra``: ``E`` more points, each ``(bone, point in the bone's rest frame relative
+    to its start)``; e.g. ``(0, (0, 0.3, 0))`` is 30 cm up the root's own axis."""
 
-    def __init__(self, body: Body):
+    def __init__(self, body: Body, extra: tuple[tuple[int, tuple[float, float, float]], ...] = ()):
         skeleton = body.skeleton
         self.skeleton = skeleton
         weights = body.landmark_weights  # (K, J, 4) homogeneous bind-space point per bone
@@ -36,7 +38,10 @@ class LandmarkKinematics:
                 # bone-frame point: R_j (bind_linear p + bind_t) + start_j
                 local = body.bind[j, :, :3] @ bind_point + body.bind[j, :, 3]
                 rows.append((k, int(j), w, local))
-        self.n_keypoints = weights.shape[0]
+        # extra points (rows after the K landmarks): (bone, point in the bone's frame, metres)
+        for n, (j, local) in enumerate(extra):
+            rows.append((weights.shape[0] + n, int(j), 1.0, np.asarray(local, dtype=np.float64)))
+        self.n_keypoints = weights.shape[0] + len(extra)
         self.keypoint = np.array([r[0] for r in rows])
         self.bone = np.array([r[1] for r in rows])
         self.weight = np.array([r[2] for r in rows])

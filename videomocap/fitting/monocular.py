@@ -37,6 +37,8 @@ from videomocap.skeleton import Skeleton
 CAMERA_FROM_WORLD = np.diag([1.0, -1.0, -1.0])
 
 MAX_STEP = 0.4
+UP_LEVER = 0.3
+_K = 24  # the keypoints; rows _K, _K + 1 of the kinematics are the root and its up point
 _NAME = {name: k for k, name in enumerate(KEYPOINT_NAMES)}
 # Keypoint index permutation that exchanges every left and right label.
 SWAP = np.array([_NAME[n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")]
@@ -73,6 +75,7 @@ class FitSettings:
     translation_std: float = 0.06
     limit_std: float = np.radians(2.0)
     rest_std: float = 1.5
+    upright_std: float = 0.4
     contact_std: float = 0.01
     iterations: int = 5
     search_iterations: int = 20
@@ -146,7 +149,8 @@ class MonocularFitter:
                  prior=None, settings: FitSettings | None = None):
         self.body = body
         self.skeleton = body.skeleton
-        self.kinematics = LandmarkKinematics(body)
+        # two extra points after the keypoints: the root and 30 cm up its own axis (uprightness)
+        self.kinematics = LandmarkKinematics(body, ((0, (0.0, 0.0, 0.0)), (0, (0.0, UP_LEVER, 0.0))))
         self.fx, self.fy, self.cx, self.cy = (float(v) for v in intrinsics)
         self.fps = float(fps)
         self.prior = prior
@@ -192,7 +196,7 @@ class MonocularFitter:
                 b = int(bone)
                 while b >= 0 and b != j:
                     b = int(skeleton.parents[b])
-                if b == j:
+                if b == j and keypoint < _K:
                     below.add(int(keypoint))
             out.append(np.array(sorted(below), dtype=np.int64))
         return out
@@ -229,7 +233,7 @@ class MonocularFitter:
             self._advance(x)
         else:
             self.reset()
-        landmarks = self.kinematics.evaluate(dofs, jacobian=False)[0] @ CAMERA_FROM_WORLD.T
+        landmarks = self.kinematics.evaluate(dofs, jacobian=False)[0][:_K] @ CAMERA_FROM_WORLD.T
         if contacts is None and fitted:
             self._track_contacts(landmarks @ CAMERA_FROM_WORLD)
         confidence = np.array([kp[idx, 2].mean() if len(idx) else 0.0 for idx in self._joint_keypoints])
@@ -307,7 +311,7 @@ class MonocularFitter:
     # ------------------------------------------------------------------ swaps
     def _unswap(self, kp: np.ndarray, x: np.ndarray, sigma: float) -> tuple[np.ndarray, int]:
         """Relabel left/right pairs whose swapped labels fit the prediction much better."""
-        predicted = self._project(self.kinematics.evaluate(self.A @ x, jacobian=False)[0])[0]
+        predicted = self._project(self.kinematics.evaluate(self.A @ x, jacobian=False)[0][:_K])[0]
         out = kp.copy()
         swaps = 0
         for a, b in PAIRS:
@@ -381,7 +385,7 @@ class MonocularFitter:
 
     def _reprojection_error(self, x: np.ndarray, kp: np.ndarray, sigma: float) -> float:
         """Median reprojection error of the seen keypoints, in units of the noise scale."""
-        uv = self._project(self.kinematics.evaluate(self.A @ x, jacobian=False)[0])[0]
+        uv = self._project(self.kinematics.evaluate(self.A @ x, jacobian=False)[0][:_K])[0]
         seen = kp[:, 2] > 0
         if not seen.any():
             return float("inf")
@@ -392,7 +396,7 @@ class MonocularFitter:
         s = self.settings
         dofs = self.A @ x
         world, jac = self.kinematics.evaluate(dofs, jacobian=jacobian)
-        uv, duv = self._project(world, jac)
+        uv, duv = self._project(world[:_K], None if jac is None else jac[:_K])
         seen = weights > 0
         e = (uv - kp[:, :2]) / sigma  # (K, 2) in noise units
         norm = np.linalg.norm(e, axis=1)
@@ -415,6 +419,13 @@ class MonocularFitter:
             rows.append((x - prediction) / self._temporal_std)
             if jacobian:
                 jrows.append(np.diag(1.0 / self._temporal_std))
+        # people stand upright more often than not: a weak pull of the torso axis (pelvis to
+        # neck) towards the vertical resolves the lean/bend ambiguity of one view
+        for top, bottom, length in ((_NAME["neck"], _NAME["pelvis"], self._torso_m), (_K + 1, _K, UP_LEVER)):
+            axis = world[top] - world[bottom]
+            rows.append(axis[[0, 2]] / (length * s.upright_std))
+            if jacobian:
+                jrows.append((jac[top] - jac[bottom])[[0, 2]] @ self.A / (length * s.upright_std))
         # a weak pull of the joint angles towards the rest pose keeps unobserved angles finite
         rows.append(x[self._joint_params] / s.rest_std)
         if jacobian:

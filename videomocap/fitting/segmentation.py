@@ -98,8 +98,10 @@ def depth_edges(depth: np.ndarray, relative: float = 0.03, absolute: float = 0.0
     ``absolute + relative * z`` metres (or next to a missing reading)."""
     z = np.where(np.isfinite(depth), depth, np.inf)
     edge = np.zeros(depth.shape, dtype=bool)
-    for dz, a, b in ((np.abs(np.diff(z, axis=1)), np.s_[:, :-1], np.s_[:, 1:]),
-                     (np.abs(np.diff(z, axis=0)), np.s_[:-1, :], np.s_[1:, :])):
+    with np.errstate(invalid="ignore"):
+        steps = ((np.abs(np.diff(z, axis=1)), np.s_[:, :-1], np.s_[:, 1:]),
+                 (np.abs(np.diff(z, axis=0)), np.s_[:-1, :], np.s_[1:, :]))
+    for dz, a, b in steps:
         near = np.minimum(z[a], z[b])
         jump = ~(dz <= absolute + relative * near)  # inf - inf is NaN: a jump too
         edge[a] |= jump & (z[a] >= z[b])  # mark the far side: the near object keeps its rim
@@ -230,14 +232,31 @@ class PersonSegmenter:
                 with np.errstate(invalid="ignore"):
                     near = np.abs(depth - ndimage.grey_dilation(np.where(mask, depth, 0.0), size=3)) < 0.1
                 mask |= grown & near & (candidate | ~self._floor_or_background(depth))
-        if self.background is not None:
-            self.background.update(depth, ndimage.binary_dilation(mask, iterations=4) if found else
-                                   np.ones_like(mask))
         points, pixels = backproject(depth, self.intrinsics, mask)
         if found:
             world = points @ self.transform[:, :3].T + self.transform[:, 3]
             self.centre = np.median(world, axis=0)
+        if self.background is not None:
+            # never learn the space around the person: a person standing still stays foreground
+            protect = np.ones_like(mask)
+            if found:
+                R, t = self.transform[:, :3], self.transform[:, 3]
+                wx = depth * (R[0, 0] * fx[None, :] + R[0, 1] * fy[:, None] + R[0, 2]) + t[0] - self.centre[0]
+                wz = depth * (R[2, 0] * fx[None, :] + R[2, 1] * fy[:, None] + R[2, 2]) + t[2] - self.centre[2]
+                with np.errstate(invalid="ignore"):
+                    protect = (np.hypot(wx, wz) < self.radius + 0.3) & ~self._floor_only(depth)
+                protect |= ndimage.binary_dilation(mask, iterations=4)
+            self.background.update(depth, protect)
         return Segmentation(mask, points, pixels, self.floor, self.transform.copy(), found)
+
+    def _floor_only(self, depth: np.ndarray) -> np.ndarray:
+        if self.floor is None:
+            return np.zeros(depth.shape, dtype=bool)
+        fx, fy = pixel_rays(self.intrinsics)
+        n, d = self.floor.normal, self.floor.offset
+        height = depth * (n[0] * fx[None, :] + n[1] * fy[:, None] + n[2]) + d
+        with np.errstate(invalid="ignore"):
+            return height <= self.floor_tolerance
 
     def _floor_or_background(self, depth: np.ndarray) -> np.ndarray:
         out = np.zeros(depth.shape, dtype=bool)
@@ -275,8 +294,10 @@ class PersonSegmenter:
                     continue
                 u = cols[members].mean() / self.intrinsics.width - 0.5
                 v = rows[members].mean() / self.intrinsics.height - 0.5
-                border = np.mean((cols[members] == 0) | (cols[members] == self.intrinsics.width - 1))
-                score = np.log(members.sum()) - 3.0 * np.hypot(u, v) - 10.0 * border
+                # walls and furniture run off the image's sides and top; a person rarely does
+                c, r = cols[members], rows[members]
+                border = ((c <= 1) | (c >= self.intrinsics.width - 2) | (r <= 1)).sum()
+                score = np.log(members.sum()) - 3.0 * np.hypot(u, v) - 3.0 * (border > 5)
                 if score > best_score:
                     best, best_score = k, score
             if best == 0:

@@ -1,0 +1,109 @@
+"""capture_depth end to end: a .oni written from synthetic depth and a depth PNG sequence in;
+AMC (read back on its ASF), joints JSON (read by the viewer's reader) and an H.264 overlay out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from videomocap.capture_depth import capture_depth
+from videomocap.errors import SourceError
+from videomocap.skeleton import load_amc, load_asf
+from videomocap.sources import CameraIntrinsics, depth_to_units
+from videomocap.viewer.joints_json import read_joints_json
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """Eight 320 x 240 Kinect-like depth frames (metres) of the bundled walk, and intrinsics."""
+    from videomocap.body import Body
+    from videomocap.skeleton import forward_kinematics
+    from videomocap.synth.cameras import Camera, look_at
+    from videomocap.synth.render import Renderer
+    from videomocap.synth.sample import scene_triangles
+    from videomocap.synth.sensor import kinect_depth
+
+    skeleton = load_asf(REPO / "videomocap/data/07.asf.gz")
+    motion = load_amc(REPO / "videomocap/data/07_01.amc.gz", skeleton).grounded()
+    dofs = motion.dofs[0:64:8]
+    body = Body.from_skeleton(skeleton)
+    centre = forward_kinematics(skeleton, dofs)[:, 0].mean(axis=0)
+    rotation, translation = look_at(centre + np.array([0.3, 0.4, 3.0]), centre)
+    fov = (2 * np.arctan(160 / 290.0), 2 * np.arctan(120 / 290.0))
+    intrinsics = CameraIntrinsics.from_fov(320, 240, *fov)
+    camera = Camera(320, 240, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, rotation, translation)
+    renderer = Renderer()
+    renderer.set_body(body)
+    rng = np.random.default_rng(11)
+    scene = scene_triangles(rng, camera, centre * [1, 0, 1])
+    depths = [kinect_depth(renderer.render(camera, body.bone_transforms(d), None, scene, colour=False,
+                                           parts=False).depth, camera.fx, rng) for d in dofs]
+    return depths, intrinsics, fov
+
+
+def _check_outputs(summary, out: Path, n: int):
+    assert summary["frames"] == n and summary["fitted"] >= n // 2
+    skeleton = load_asf(out / "take.asf")
+    motion = load_amc(out / "take.amc", skeleton, fps=30)
+    assert motion.n_frames == summary["amc_frames"] > 0
+    assert np.all(np.isfinite(motion.dofs))
+    # the ASF carries the fitted lengths (metres in the summary)
+    for name, length in summary["bone_lengths_m"].items():
+        assert abs(skeleton.lengths[skeleton.index(name)] - length) < 1e-3
+    track = read_joints_json(out / "take.json")
+    assert track.joint_names == skeleton.names and track.positions.shape == (n, skeleton.n_joints, 3)
+    seen = np.isfinite(track.positions[:, 0, 0])
+    assert seen.sum() >= summary["fitted"]
+    # joints in the camera frame: in front of the camera, about 3 m away
+    assert np.all(np.abs(np.nanmedian(track.positions[:, 0, 2]) - 3.0) < 0.6)
+    video = cv2.VideoCapture(str(out / "take.mp4"))
+    count = 0
+    while video.read()[0]:
+        count += 1
+    assert count == n
+
+
+def test_oni_end_to_end(frames, tmp_path):
+    pytest.importorskip("openni")
+    from videomocap.sources.oni import OniWriter
+
+    depths, intrinsics, fov = frames
+    oni = tmp_path / "take.oni"
+    with OniWriter(oni, depth_size=(320, 240), fps=30, fov=fov) as writer:
+        for t, depth in enumerate(depths):
+            writer.write(int(t * 1e6 / 30), depth=depth_to_units(depth))
+    try:
+        summary = capture_depth(oni, tmp_path / "take.amc", joints=tmp_path / "take.json",
+                                overlay=tmp_path / "take.mp4", progress=False)
+    except SourceError as error:  # no libOpenNI2 on this machine
+        pytest.skip(f"libOpenNI2 unavailable: {error}")
+    _check_outputs(summary, tmp_path, len(depths))
+    assert summary["prior"] is True
+
+
+def test_depth_sequence_without_prior(frames, tmp_path):
+    depths, intrinsics, _ = frames
+    folder = tmp_path / "seq"
+    (folder / "depth").mkdir(parents=True)
+    for t, depth in enumerate(depths):
+        cv2.imwrite(str(folder / "depth" / f"{t:06d}.png"), depth_to_units(depth))
+    intrinsics.to_json(folder / "intrinsics.json", depth_scale_m_per_unit=0.001, invalid_value=0, fps=30.0)
+    summary = capture_depth(folder, tmp_path / "take.amc", joints=tmp_path / "take.json",
+                            overlay=tmp_path / "take.mp4", use_prior=False, progress=False)
+    _check_outputs(summary, tmp_path, len(depths))
+    assert summary["prior"] is False
+
+
+def test_colour_source_is_refused(tmp_path):
+    folder = tmp_path / "rgb"
+    folder.mkdir()
+    for t in range(2):
+        cv2.imwrite(str(folder / f"{t:06d}.png"), np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(SourceError, match="no depth"):
+        capture_depth(folder, tmp_path / "x.amc", progress=False)
+    assert not (tmp_path / "x.amc").exists()

@@ -1,0 +1,138 @@
+"""Depth segmentation and the capsule-body fitter on synthetic Kinect-like frames rendered here
+(moderngl body render + floor and wall, through the Kinect sensor model)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from videomocap.fitting.depth import DepthFitter, Kinematics, fit_plane_ransac
+from videomocap.fitting.segmentation import PersonSegmenter, backproject, depth_edges
+from videomocap.metrics import METRIC_JOINTS
+from videomocap.skeleton import fk, forward_kinematics, load_amc, load_asf
+from videomocap.sources import CameraIntrinsics
+
+DATA = "videomocap/data"
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """Ten frames of the bundled 07_01 walk seen by a Kinect-like camera 3 m away."""
+    from pathlib import Path
+
+    from videomocap.body import Body
+    from videomocap.synth.cameras import Camera, look_at
+    from videomocap.synth.render import Renderer
+    from videomocap.synth.sample import scene_triangles
+    from videomocap.synth.sensor import kinect_depth
+
+    root = Path(__file__).resolve().parents[1] / DATA
+    skeleton = load_asf(root / "07.asf.gz")
+    motion = load_amc(root / "07_01.amc.gz", skeleton).grounded()
+    dofs = motion.dofs[0:80:8]
+    body = Body.from_skeleton(skeleton)
+    centre = forward_kinematics(skeleton, dofs)[:, 0].mean(axis=0)
+    eye = centre + np.array([0.4, 0.3, 3.0])
+    rotation, translation = look_at(eye, centre)
+    camera = Camera(320, 240, 290.0, 290.0, 159.5, 119.5, rotation, translation, kind="kinect")
+    renderer = Renderer()
+    renderer.set_body(body)
+    rng = np.random.default_rng(7)
+    triangles = scene_triangles(rng, camera, centre * [1, 0, 1])
+    frames = []
+    for d in dofs:
+        out = renderer.render(camera, body.bone_transforms(d), None, triangles, colour=False, parts=True)
+        frames.append((kinect_depth(out.depth, camera.fx, rng), out.parts))
+    intrinsics = CameraIntrinsics(320, 240, 290.0, 290.0, 159.5, 119.5)
+    joints = forward_kinematics(skeleton, dofs) @ rotation.T + translation  # camera frame
+    return {"skeleton": skeleton, "body": body, "frames": frames, "intrinsics": intrinsics, "joints": joints,
+            "camera": camera}
+
+
+def test_backproject_inverts_the_pinhole():
+    intrinsics = CameraIntrinsics(8, 6, 5.0, 6.0, 3.5, 2.5)
+    depth = np.full((6, 8), 2.0, np.float32)
+    depth[0, 0] = np.nan
+    points, pixels = backproject(depth, intrinsics)
+    assert len(points) == 47
+    u = intrinsics.fx * points[:, 0] / points[:, 2] + intrinsics.cx
+    v = intrinsics.fy * points[:, 1] / points[:, 2] + intrinsics.cy
+    np.testing.assert_allclose(np.stack([u, v], 1), pixels, atol=1e-9)
+
+
+def test_depth_edges_mark_the_far_side_of_a_jump():
+    depth = np.full((4, 6), 3.0, np.float32)
+    depth[:, :3] = 1.0
+    edges = depth_edges(depth)
+    assert edges[:, 3].all() and not edges[:, 2].any() and edges.sum() == 4
+
+
+def test_ransac_plane_finds_a_tilted_plane():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-2, 2, (3000, 2))
+    normal = np.array([0.1, -0.98, 0.17])
+    normal /= np.linalg.norm(normal)
+    # points on n.x + 1.3 = 0, plus outliers
+    base = np.c_[xy[:, 0], np.zeros(3000), xy[:, 1] + 3.0]
+    base[:, 1] = -(1.3 + normal[0] * base[:, 0] + normal[2] * base[:, 2]) / normal[1]
+    cloud = np.concatenate([base + rng.normal(0, 0.005, base.shape), rng.uniform(-2, 4, (600, 3))])
+    plane = fit_plane_ransac(cloud)
+    assert plane is not None
+    assert abs(abs(plane.normal @ normal) - 1.0) < 1e-3
+    assert abs(plane.offset - 1.3) < 0.02
+
+
+def test_segmentation_removes_floor_and_background(scene):
+    segmenter = PersonSegmenter(scene["intrinsics"], floor_finder=fit_plane_ransac)
+    ious = []
+    for depth, parts in scene["frames"]:
+        seg = segmenter.segment(depth)
+        assert seg.found
+        person = (parts < 254) & np.isfinite(depth)
+        ious.append((seg.mask & person).sum() / (seg.mask | person).sum())
+        room = (parts == 254) & np.isfinite(depth)
+        assert (seg.mask & room).sum() < 0.02 * room.sum()  # floor and wall pixels removed
+    assert segmenter.floor is not None
+    # the floor normal is the world's up seen from the camera: R_wc^T (0, 1, 0)
+    up = scene["camera"].rotation @ np.array([0.0, 1.0, 0.0])
+    assert segmenter.floor.normal @ up > 0.995
+    assert np.mean(ious) > 0.85
+
+
+def test_kinematics_axes_match_finite_differences():
+    skeleton = load_asf(f"{DATA}/07.asf.gz")
+    kin = Kinematics(skeleton)
+    rng = np.random.default_rng(3)
+    dofs = rng.normal(0, 0.4, skeleton.n_dofs)
+    lengths = skeleton.lengths * 1.07
+    positions, rotations, axes, pivots = kin.pose(dofs, lengths)
+    ref_positions, ref_rotations = fk(skeleton.with_lengths(lengths), dofs)
+    np.testing.assert_allclose(positions, ref_positions, atol=1e-12)
+    np.testing.assert_allclose(rotations, ref_rotations, atol=1e-12)
+    for column in kin.rotation_columns:
+        bumped = dofs.copy()
+        bumped[column] += 1e-6
+        numeric = (fk(skeleton.with_lengths(lengths), bumped)[0] - ref_positions) / 1e-6
+        moved = kin.ancestors[:, kin.joint_of_column[column]]
+        predicted = np.cross(axes[column], ref_positions - pivots[column]) * moved[:, None]
+        np.testing.assert_allclose(numeric, predicted, atol=2e-5)
+
+
+def test_fitter_recovers_a_known_pose(scene):
+    segmenter = PersonSegmenter(scene["intrinsics"], floor_finder=fit_plane_ransac)
+    fitter = DepthFitter(scene["skeleton"], body=scene["body"])
+    index = [scene["skeleton"].index(name) for name in METRIC_JOINTS]
+    errors, fitted = [], []
+    for (depth, _), truth in zip(scene["frames"], scene["joints"], strict=True):
+        seg = segmenter.segment(depth)
+        result = fitter.fit(seg, scene["intrinsics"], depth)
+        fitted.append(result.fitted)
+        T = seg.world_from_camera
+        joints = (forward_kinematics(fitter.skeleton, result.dofs) - T[:, 3]) @ T[:, :3]
+        errors.append(np.linalg.norm(joints[index] - truth[index], axis=1))
+    errors = np.asarray(errors)
+    assert np.mean(fitted) >= 0.5
+    # The bound this first fitter meets on a walk seen from 3 m (17 joints, 10 frames; measured
+    # about 0.17 m): far from the 50 mm target, but a broken data term or frame gives > 0.4 m.
+    assert errors.mean() < 0.25, f"mean joint error {errors.mean():.3f} m"
+    assert np.median(errors[:, METRIC_JOINTS.index("root")]) < 0.12

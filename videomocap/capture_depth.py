@@ -1,0 +1,267 @@
+"""Depth capture: a depth source (OpenNI2 camera, ``.oni``, depth image sequence) in, ASF/AMC out.
+
+``capture_depth(spec, "take.amc", joints="take.json", overlay="take.mp4")`` runs the Kinect
+path of DESIGN.md's flow per frame: ``sources.open_source`` -> ``fitting.segmentation``
+(the person's points) -> ``fitting.depth.DepthFitter`` (capsule body on the CMU skeleton,
+bone lengths from the first seconds) -> the prior (offline: ``prior.denoise`` over the whole
+track; live: ``prior.OnlineDenoiser`` with a fixed lag) -> writers: AMC (streamed, atomic;
+Ctrl-C keeps what was fitted), the ASF with the fitted lengths, the joints JSON
+(``viewer.joints_json``: metres, camera frame) and an H.264 overlay (depth shaded, the per-frame
+fit drawn).
+
+The AMC's world frame is the fitter's: Y up along the floor normal (the camera's -y when no
+floor is seen), origin on the floor below the camera.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from videomocap import acclaim
+from videomocap.skeleton import Skeleton, amc_bone_order, forward_kinematics, load_asf, save_asf
+
+TEMPLATE_ASF = Path(__file__).resolve().parent / "data" / "07.asf.gz"
+
+_LEFT = (70, 160, 255)
+_RIGHT = (255, 110, 70)
+_CENTRE = (240, 240, 240)
+
+
+def amc_values(skeleton: Skeleton, dofs: np.ndarray) -> dict[str, np.ndarray]:
+    """One frame's AMC line values in file units (degrees; ASF length units) for ``dofs (D,)``."""
+    values = {}
+    for name in amc_bone_order(skeleton):
+        j = skeleton.index(name)
+        channels = skeleton.joint_channels(j)
+        scale = np.array([180.0 / np.pi if c[0] == "r" else 1.0 / skeleton.unit_m for c in channels])
+        values[name] = dofs[skeleton.dof_slices[j]] * scale
+    return values
+
+
+def camera_joints(skeleton: Skeleton, dofs: np.ndarray, world_from_camera: np.ndarray) -> np.ndarray:
+    """Joint positions ``(..., J, 3)`` metres in the camera frame (bone end points; root)."""
+    world = forward_kinematics(skeleton, dofs)
+    return (world - world_from_camera[:, 3]) @ world_from_camera[:, :3]
+
+
+def draw_overlay(depth: np.ndarray, mask: np.ndarray | None, joints: np.ndarray | None, skeleton: Skeleton,
+                 intrinsics, *, scale: int = 1, label: str = "") -> np.ndarray:
+    """An RGB ``(H*scale, W*scale, 3) uint8`` image: ``depth (H, W)`` metres shaded (near bright),
+    the person ``mask`` tinted, and the skeleton ``joints (J, 3)`` (camera frame) drawn over it."""
+    import cv2
+
+    valid = np.isfinite(depth)
+    image = np.zeros(depth.shape + (3,), np.uint8)
+    if valid.any():
+        near, far = np.percentile(depth[valid], [1, 99])
+        shade = 1.0 - np.clip((depth - near) / max(far - near, 1e-3), 0, 1)
+        grey = np.where(valid, 40 + 170 * shade, 0).astype(np.uint8)
+        image[:] = grey[..., None]
+    if mask is not None and mask.any():
+        image[mask] = (0.6 * image[mask] + np.array([0, 70, 40])).astype(np.uint8)
+    if scale != 1:
+        image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    if joints is not None and np.all(np.isfinite(joints)):
+        z = np.maximum(joints[:, 2], 1e-3)
+        u = (intrinsics.fx * joints[:, 0] / z + intrinsics.cx + 0.5) * scale - 0.5
+        v = (intrinsics.fy * joints[:, 1] / z + intrinsics.cy + 0.5) * scale - 0.5
+        for j, parent in enumerate(skeleton.parents):
+            if parent < 0:
+                continue
+            name = skeleton.names[j]
+            colour = _LEFT if name.startswith("l") and name != "lowerback" and name != "lowerneck" else (
+                _RIGHT if name.startswith("r") and name != "root" else _CENTRE)
+            a = (int(round(u[parent])), int(round(v[parent])))
+            b = (int(round(u[j])), int(round(v[j])))
+            cv2.line(image, a, b, colour, max(1, scale), cv2.LINE_AA)
+        for j in range(len(u)):
+            cv2.circle(image, (int(round(u[j])), int(round(v[j]))), max(1, scale), (255, 255, 255), -1, cv2.LINE_AA)
+    if label:
+        cv2.putText(image, label, (4, 12 * max(1, scale // 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.35 * scale,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+    return image
+
+
+def _bound_prior(skeleton: Skeleton):
+    from videomocap.prior import default_prior_path, load_default
+
+    if not default_prior_path().exists():
+        return None
+    return load_default().bind(skeleton)
+
+
+def capture_depth(spec: str | os.PathLike, output_amc: str | os.PathLike, *, asf: str | os.PathLike | None = None,
+                  joints: str | os.PathLike | None = None, overlay: str | os.PathLike | None = None,
+                  use_prior: bool = True, live: bool = False, progress: bool = True,
+                  template: str | os.PathLike | None = None, max_frames: int | None = None,
+                  settings=None, **source_options) -> dict:
+    """Capture the person in depth source ``spec`` into ``output_amc`` (and its ASF).
+
+    ``asf``: where the ASF goes (default: beside the AMC, same stem); ``joints``: a joints JSON
+    (metres, camera frame, one entry per ASF bone end plus ``root``); ``overlay``: an H.264 mp4
+    of the fit; ``use_prior``: smooth with the shipped motion prior (offline: whole track;
+    ``live``: fixed-lag, causal, and the AMC streams as frames come); ``template``: the ASF
+    whose topology and limits are kept (default: the bundled CMU subject 07); ``max_frames``:
+    stop after this many frames; ``settings``: ``fitting.depth.DepthFitSettings``;
+    ``source_options`` go to ``open_source``. Ctrl-C stops and writes what was fitted.
+
+    Returns a summary dict: frames, fitted, fraction_fitted, seconds, fps, outputs, bone
+    lengths, whether the prior ran and whether it was interrupted. Raises ``SourceError`` for
+    a source that cannot be opened or is not depth.
+    """
+    from tqdm import tqdm
+
+    from videomocap.errors import SourceError
+    from videomocap.fitting.depth import DepthFitter, fit_plane_ransac
+    from videomocap.fitting.segmentation import PersonSegmenter
+    from videomocap.sources import open_source
+
+    output_amc = Path(output_amc)
+    asf_path = Path(asf) if asf is not None else output_amc.with_name(output_amc.name.split(".amc")[0] + ".asf")
+    base = load_asf(template or TEMPLATE_ASF)
+    started = time.perf_counter()
+    source = open_source(spec, **source_options)
+    try:
+        if not source.has_depth:
+            raise SourceError(f"{source.name}: no depth stream (capture_depth needs a depth source)")
+        fps = float(source.fps or 30.0)
+        fitter = DepthFitter(base, settings=settings)
+        frames = _run(source, fitter, PersonSegmenter, fit_plane_ransac, overlay, progress, max_frames, tqdm)
+    finally:
+        source.close()
+    records, interrupted, intrinsics = frames["records"], frames["interrupted"], frames["intrinsics"]
+    skeleton = fitter.skeleton
+    n = len(records)
+    dofs = np.array([r["dofs"] for r in records]) if n else np.zeros((0, base.n_dofs))
+    fitted = np.array([r["fitted"] for r in records], dtype=bool)
+    prior_used = False
+    if use_prior and fitted.sum() >= 3:
+        bound = _bound_prior(skeleton)
+        if bound is not None:
+            dofs = _smooth(bound, dofs, fitted, fps, live)
+            prior_used = True
+    # the AMC: every frame from the first fitted one (unfitted frames hold the last pose)
+    first = int(np.argmax(fitted)) if fitted.any() else n
+    with acclaim.AmcWriter(output_amc, amc_bone_order(skeleton),
+                           comments=("#!OML:ASF " + asf_path.name, "# videomocap capture_depth")) as writer:
+        for t in range(first, n):
+            writer.write_frame(t - first + 1, amc_values(skeleton, dofs[t]))
+    save_asf(asf_path, skeleton)
+    if joints is not None:
+        from videomocap.viewer.joints_json import JointsTrack, write_joints_json
+
+        positions = np.full((n, skeleton.n_joints, 3), np.nan)
+        for t, record in enumerate(records):
+            if fitted[t] or (prior_used and t >= first):
+                positions[t] = camera_joints(skeleton, dofs[t], record["world_from_camera"])
+        write_joints_json(joints, JointsTrack(fps, skeleton.names, np.array([r["index"] for r in records], np.int64),
+                                              np.array([r["timestamp"] for r in records]), positions,
+                                              tuple(int(p) for p in skeleton.parents)))
+    seconds = time.perf_counter() - started
+    lengths = {name: round(float(skeleton.lengths[j]), 4) for j, name in enumerate(skeleton.names) if j}
+    return {
+        "source": str(spec), "frames": n, "fitted": int(fitted.sum()),
+        "fraction_fitted": float(fitted.mean()) if n else 0.0, "amc_frames": max(0, n - first),
+        "seconds": round(seconds, 3), "fps": round(n / frames["fit_seconds"], 2) if frames["fit_seconds"] else None,
+        "amc": str(output_amc), "asf": str(asf_path), "joints": str(joints) if joints else None,
+        "overlay": str(overlay) if overlay else None, "prior": prior_used, "live": bool(live),
+        "interrupted": interrupted, "bone_lengths_m": lengths,
+        "image_size": [intrinsics.width, intrinsics.height] if intrinsics else None,
+    }
+
+
+def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_frames, tqdm) -> dict:
+    """The per-frame loop; with an overlay it runs inside the mp4 encoder's image iterator."""
+    out = {"records": [], "interrupted": False, "intrinsics": source.intrinsics, "fit_seconds": 0.0}
+    state = {"segmenter": None}
+
+    def frames():
+        total = source.frame_count if max_frames is None else min(max_frames, source.frame_count or max_frames)
+        bar = tqdm(total=total, unit="frame", desc="capture", disable=not progress, leave=False)
+        try:
+            for frame in source:
+                if max_frames is not None and len(out["records"]) >= max_frames:
+                    break
+                if frame.depth is None:
+                    continue
+                intrinsics = frame.intrinsics or source.intrinsics
+                if intrinsics is None:
+                    from videomocap.errors import SourceError
+
+                    raise SourceError(f"{source.name}: depth without intrinsics (add an intrinsics.json)")
+                out["intrinsics"] = intrinsics
+                if state["segmenter"] is None:
+                    state["segmenter"] = segmenter_class(intrinsics, floor_finder=floor_finder)
+                tick = time.perf_counter()
+                seg = state["segmenter"].segment(frame.depth)
+                result = fitter.fit(seg, intrinsics, frame.depth)
+                out["fit_seconds"] += time.perf_counter() - tick
+                out["records"].append({"index": frame.index, "timestamp": frame.timestamp, "dofs": result.dofs,
+                                       "fitted": result.fitted, "world_from_camera": seg.world_from_camera})
+                bar.update(1)
+                bar.set_postfix(fitted=sum(r["fitted"] for r in out["records"]))
+                if overlay is not None:
+                    joints = None
+                    if result.fitted:
+                        joints = camera_joints(fitter.skeleton, result.dofs, seg.world_from_camera)
+                    scale = 2 if intrinsics.width <= 320 else 1
+                    yield draw_overlay(frame.depth, seg.mask, joints, fitter.skeleton, intrinsics, scale=scale,
+                                       label=f"frame {frame.index}  {'fit' if result.fitted else 'no fit'}")
+        except KeyboardInterrupt:
+            out["interrupted"] = True
+        finally:
+            bar.close()
+
+    if overlay is None:
+        for _ in frames():
+            pass
+        return out
+    from videomocap.render import write_mp4
+
+    images = frames()
+    first = next(images, None)
+    if first is None:
+        return out
+
+    def chain():
+        yield first
+        yield from images
+
+    overlay = Path(overlay)
+    temp = overlay.with_name(f".{overlay.stem}.part.mp4")
+    try:
+        try:
+            write_mp4(temp, chain(), (first.shape[1], first.shape[0]), float(source.fps or 30.0))
+        except KeyboardInterrupt:  # between frames, inside the encoder: keep what was fitted
+            out["interrupted"] = True
+        os.replace(temp, overlay)
+    except BaseException:
+        temp.unlink(missing_ok=True)
+        raise
+    return out
+
+
+def _smooth(bound, dofs: np.ndarray, fitted: np.ndarray, fps: float, live: bool) -> np.ndarray:
+    """The prior over the track: unfitted frames are gaps (NaN) it fills."""
+    from videomocap.prior import OnlineDenoiser, denoise_dofs
+
+    noisy = dofs.copy()
+    noisy[~fitted] = np.nan
+    first = int(np.argmax(fitted))
+    out = dofs.copy()
+    if not live:
+        out[first:] = denoise_dofs(bound, noisy[first:], fps)
+        return out
+    denoiser = OnlineDenoiser(bound.skeleton, fps, bound)
+    smoothed = []
+    for t in range(first, len(noisy)):
+        value = denoiser.push(None if not fitted[t] else noisy[t])
+        if value is not None:
+            smoothed.append(value)
+    smoothed += denoiser.flush()
+    out[first:first + len(smoothed)] = np.asarray(smoothed)
+    return out
