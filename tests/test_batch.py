@@ -44,7 +44,8 @@ GOOD = ["a/clip0.mp4", "a/clip1.mp4", "b/clip2.mp4", "b/clip3.mp4", "b/seq4", "d
 
 
 def render_inputs(root: Path) -> Path:
-    """``root/inputs``: the six synth clips of ``GOOD``, ``a/broken.mp4`` (clip0 cut to a third)."""
+    """``root/inputs``: the six synth clips of ``GOOD``, ``a/broken.mp4`` (clip0 cut to a third);
+    beside each video its renderer's ``STEM.annotations.json`` (true keypoints, for capture)."""
     from videomocap.synth.clip import synthesize_clip
     from videomocap.synth.render import Renderer
 
@@ -57,6 +58,8 @@ def render_inputs(root: Path) -> Path:
         (inputs / folder).mkdir(parents=True)
     for i in range(4):
         shutil.copy(renders / f"c{i}" / "rgb.mp4", inputs / GOOD[i])
+        shutil.copy(renders / f"c{i}" / "annotations.json", inputs / GOOD[i].replace(".mp4", ".annotations.json"))
+    shutil.copy(renders / "c0" / "annotations.json", inputs / "a" / "broken.annotations.json")
     shutil.copytree(renders / "c4" / "rgb", inputs / "b" / "seq4")
     shutil.copytree(renders / "c5" / "depth", inputs / "depth5" / "depth")
     shutil.copy(renders / "c5" / "intrinsics.json", inputs / "depth5" / "intrinsics.json")

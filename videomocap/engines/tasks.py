@@ -137,22 +137,52 @@ def decode_versions(options: dict) -> dict:
     return {"opencv": cv2.__version__}
 
 
+def keypoints_for(template: str, input_path: str | os.PathLike) -> str:
+    """A per-input keypoints file from ``template``: ``{dir}`` (the input's folder), ``{name}``
+    (its file name) and ``{stem}`` (without the extension) are replaced, and a relative result is
+    taken from the input's folder: ``"{stem}.keypoints.json"``, ``"{dir}/annotations.json"``."""
+    path = Path(input_path)
+    text = template.format(dir=str(path.parent), name=path.name, stem=path.name.split(".")[0])
+    return str(path.parent / text) if not Path(text).is_absolute() else text
+
+
 def capture_item(item: dict, options: dict) -> dict:
-    """The capture pipeline on one input (``videomocap.capture``; depth inputs go to
-    ``videomocap.capture_depth``), writing ``amc``, ``asf``, ``joints`` and, when asked,
-    ``overlay``."""
-    try:
-        from videomocap import capture
-    except ImportError as error:
-        raise RuntimeError("videomocap.capture is not installed in this worker") from error
-    return capture.batch_item(item, options)
+    """The capture pipeline (``videomocap.capture.capture``; depth inputs go to
+    ``capture_depth``) on one input, writing ``amc``, ``asf``, ``joints`` and, with the
+    ``overlay`` option, ``overlay``. ``options``: ``height_m``, ``fov_deg``, ``intrinsics``,
+    ``no_prior``, ``overlay``, ``fps`` (image sequences), ``keypoints_in`` (a template for
+    keypoints given per input instead of the keypoint model, see ``keypoints_for``)."""
+    from videomocap import capture
+
+    outputs = item["outputs"]
+    kwargs = {k: options[k] for k in ("height_m", "fov_deg", "intrinsics") if options.get(k) is not None}
+    if options.get("keypoints_in"):
+        kwargs["keypoints_in"] = keypoints_for(str(options["keypoints_in"]), item["input"])
+    if options.get("fps") is not None and Path(item["input"]).is_dir():
+        kwargs["fps"] = float(options["fps"])
+    summary = capture.capture(item["input"], outputs["amc"], asf=outputs["asf"], joints=outputs["joints"],
+                              overlay=outputs.get("overlay") if options.get("overlay") else None,
+                              use_prior=not options.get("no_prior", False), progress=False, **kwargs)
+    if summary.interrupted:
+        raise RuntimeError(f"{item['input']}: the capture was interrupted")
+    fps = None
+    if Path(outputs["joints"]).exists():
+        fps = json.loads(Path(outputs["joints"]).read_text()).get("fps")
+    frames = int(summary.frames)
+    timings = {"capture_s": summary.seconds}
+    timings.update({k: v for k, v in (getattr(summary, "timings", None) or {}).items()})
+    return {"frames": frames, "fps": fps, "fitted_fraction": summary.fitted / frames if frames else 0.0,
+            "timings": timings, "outputs": {k: v for k, v in summary.outputs.items() if k in outputs},
+            "summary": {"fitted": summary.fitted, "failures": summary.failures,
+                        "reinitialised": summary.reinitialised}}
 
 
 def capture_versions(options: dict) -> dict:
-    """The versions that decide a capture's output (models' sha256 and libraries)."""
-    try:
-        from videomocap import capture
-    except ImportError:
-        return {"capture": None}
-    versions = getattr(capture, "versions", None)
-    return versions(options) if versions else {}
+    """The versions that decide a capture's output: ``videomocap.capture.versions`` (the prior's
+    and the keypoint model's sha256) and the numeric libraries."""
+    import numpy
+    import scipy
+
+    from videomocap import capture
+
+    return {"numpy": numpy.__version__, "scipy": scipy.__version__, **capture.versions(options)}
