@@ -117,7 +117,8 @@ def build_shard(out: Path, modality: str, split: str, shard: int, size: int, see
                  "subject": Path(asf).name.split(".")[0], "frame_index": frame, "shape": body.shape.__dict__,
                  "hair": body.hair}
         images.append(entry)
-        annotations.append(sample.coco_annotation(index + 1, index + 1, truth, vis, body, depth))
+        person = np.where(parts < 254, depth, np.nan)  # the body alone, for the box
+        annotations.append(sample.coco_annotation(index + 1, index + 1, truth, vis, body, person))
     subjects = sorted({Path(a).name.split(".")[0] for a, _, _ in chosen})
     document = {
         "info": {"modality": modality, "split": split, "shard": shard, "seed": seed, "subjects": subjects,

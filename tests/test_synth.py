@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from videomocap.body import KEYPOINT_NAMES, Body, Shape
+from videomocap.body import KEYPOINT_NAMES, PART_NAMES, Body, Shape
 from videomocap.cli import main
 from videomocap.skeleton import forward_kinematics, load_amc, load_asf
 from videomocap.synth import cameras, sample
@@ -140,6 +140,11 @@ def test_kinect_model_noise_quantisation_holes_and_shadows():
         assert steps.min() > 0.5 * (z * z / (580 * 0.075 * 8))  # 1/8-pixel disparity quantisation
     assert stds[1] > 4 * stds[0]  # noise grows with distance (~ z squared)
     assert np.isnan(kinect_depth(np.full((10, 10), 6.0, np.float32), fx, rng)).all()  # out of range
+    dark = np.zeros((240, 320), bool)
+    dark[:, :160] = True  # IR-dark (hair) on the left half: readings lost there in blobs
+    reading = kinect_depth(np.full((240, 320), 2.0, np.float32), fx, rng, dark=dark, edge_holes=0.0, grazing_cos=0.0)
+    lost = np.isnan(reading)
+    assert lost[:, :160].mean() > 0.3 and lost[:, 160:].mean() < 0.01
     # a box at 1 m in front of a wall at 2.5 m: the projector (to the right) shadows its left side
     scene = np.full((240, 320), 2.5, np.float32)
     scene[80:160, 140:180] = 1.0
@@ -199,3 +204,19 @@ def test_cli_rejects_bad_modalities(tmp_path, cmu_dir):
     asf, amc = cmu_dir / "02" / "02.asf.gz", cmu_dir / "02" / "02_01.amc.gz"
     assert main(["synth", "--asf", str(asf), "--amc", str(amc), "-o", str(tmp_path), "--modality", "ir"]) == 2
     assert main(["synth", "--asf", str(tmp_path / "none.asf"), "--amc", str(amc), "-o", str(tmp_path)]) == 1
+
+
+def test_hair_is_flagged_dark_for_the_depth_sensor(renderer, clip):
+    body, motion = clip
+    from videomocap.synth.appearance import random_appearance
+
+    dofs = motion.dofs[0]
+    camera = _front_camera(body, dofs, azimuth=math.pi + 0.3, width=240, height=240)
+    renderer.set_body(body)
+    out = renderer.render(camera, body.bone_transforms(dofs), random_appearance(np.random.default_rng(0)),
+                          colour=False, parts=True, dark=True)
+    head = out.parts == PART_NAMES.index("head")
+    assert out.dark.any() and np.mean(out.parts[out.dark] == PART_NAMES.index("head")) > 0.8
+    near_head = [PART_NAMES.index(name) for name in ("head", "upperneck", "lowerneck", "thorax", "upperback")]
+    assert np.isin(out.parts[out.dark], near_head).all()  # the bob reaches the neck, never the legs
+    assert out.dark.sum() > 0.3 * head.sum()  # seen from behind, the head is mostly hair

@@ -138,9 +138,9 @@ def synthesize_clip(asf: str | Path, amc: str | Path, out_dir: str | Path, *, mo
         if depth_on:
             if scene is None:
                 scene = sample.scene_triangles(rng, depth_camera, transforms[0, :, 3] * [1, 0, 1])
-            result = renderer.render(depth_camera, transforms, None, scene, colour=False, parts=True)
+            result = renderer.render(depth_camera, transforms, look, scene, colour=False, parts=True, dark=True)
             body_depth = np.where(result.parts < 254, result.depth, np.nan)
-            reading = kinect_depth(result.depth, depth_camera.fx, rng)
+            reading = kinect_depth(result.depth, depth_camera.fx, rng, dark=result.dark)
             write_image(out / "depth" / f"{name}.png", depth_to_png16(reading))
             truth = sample.truth(body, dofs, depth_camera)
             vis = sample.visibility(truth, depth_camera, result.depth)

@@ -111,7 +111,9 @@ void main() {
     vec3 view_dir = vec3(0.0, 0.0, -1.0);
     float spec = pow(max(dot(reflect(-light_dir, n), -view_dir), 0.0), 16.0) * 0.08;
     vec3 c = base * (ambient + (1.0 - ambient) * lambert) * light_colour + spec;
-    out_colour = vec4(clamp(c, 0.0, 1.0), 1.0);
+    // alpha carries the IR-dark flag (hair) for the depth sensor model
+    bool dark = v_scalp > 3.5 || (hair_on > 0.5 && v_scalp > 0.5 && v_scalp < 1.5);
+    out_colour = vec4(clamp(c, 0.0, 1.0), dark ? 0.5 : 1.0);
     out_z = v_z;
     out_part = float(v_part) / 255.0;
 }
@@ -151,6 +153,7 @@ class RenderOutput:
     colour: np.ndarray | None  # (H, W, 3) uint8
     depth: np.ndarray  # (H, W) float32 metres, NaN = nothing
     parts: np.ndarray | None  # (H, W) uint8
+    dark: np.ndarray | None = None  # (H, W) bool: IR-dark surface (hair), when asked for
 
 
 def projection_matrix(camera: Camera, near: float = 0.05, far: float = 50.0) -> np.ndarray:
@@ -333,10 +336,12 @@ class Renderer:
         return self._skins[key][0]
 
     def render(self, camera: Camera, transforms: np.ndarray | None, appearance: Appearance | None = None,
-               scene: np.ndarray | None = None, *, colour: bool = True, parts: bool = True) -> RenderOutput:
+               scene: np.ndarray | None = None, *, colour: bool = True, parts: bool = True,
+               dark: bool = False) -> RenderOutput:
         """Render the current body posed by ``transforms (J, 3, 4)`` (``Body.bone_transforms``
         of one frame; None: no body) and ``scene`` triangles ``(N, 3, 3)`` metres world frame,
-        seen by ``camera``. ``appearance`` is needed when ``colour`` is True."""
+        seen by ``camera``. ``appearance`` is needed when ``colour`` is True; ``dark`` also
+        reads which pixels show hair (dark in infrared: depth sensors lose them)."""
         fbo = self._target(camera.width, camera.height)
         fbo.use()
         ctx = self.ctx
@@ -353,7 +358,7 @@ class Renderer:
             program["bones"].write(np.ascontiguousarray(mats.transpose(0, 2, 1)).tobytes())
             program["view"].write(np.ascontiguousarray(view.T).tobytes())
             program["proj"].write(np.ascontiguousarray(proj.T).tobytes())
-            if colour:
+            if colour or dark:
                 if appearance is None:
                     raise ValueError("colour rendering needs an Appearance")
                 self._skin_texture(appearance.skin).use(0)
@@ -389,4 +394,8 @@ class Renderer:
         if parts:
             raw = np.frombuffer(fbo.read(attachment=2, components=1), dtype=np.uint8).reshape(h, w)[::-1]
             labels = np.where(np.isnan(depth), BACKGROUND_LABEL, raw).astype(np.uint8)
-        return RenderOutput(colour=rgb, depth=depth, parts=labels)
+        dark_mask = None
+        if dark:
+            rgba = np.frombuffer(fbo.read(attachment=0, components=4), dtype=np.uint8).reshape(h, w, 4)[::-1]
+            dark_mask = (rgba[..., 3] > 64) & (rgba[..., 3] < 192)
+        return RenderOutput(colour=rgb, depth=depth, parts=labels, dark=dark_mask)

@@ -154,17 +154,19 @@ def render_colour(renderer: Renderer, body: Body, dofs: np.ndarray, camera: Came
 
 
 def render_depth(renderer: Renderer, body: Body, dofs: np.ndarray, camera: Camera, rng: np.random.Generator,
-                 *, room: bool = True, sensor: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Depth sample: ``(sensor depth (H, W) float32 metres NaN = none, clean body-only depth,
-    parts (H, W) uint8)`` with floor and walls (``room``) and the Kinect model (``sensor``)."""
+                 *, room: bool = True, sensor: bool = True, appearance: Appearance | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depth sample: ``(sensor depth (H, W) float32 metres NaN = none, clean body(+room) depth,
+    parts (H, W) uint8)`` with floor and walls (``room``) and the Kinect model (``sensor``;
+    hair loses readings)."""
     renderer.set_body(body)
     transforms = body.bone_transforms(dofs)
     person = transforms[0, :, 3] * [1, 0, 1]
     scene = scene_triangles(rng, camera, person) if room else None
-    out = renderer.render(camera, transforms, None, scene, colour=False, parts=True)
-    body_only = np.where(out.parts < 254, out.depth, np.nan).astype(np.float32)
-    depth = kinect_depth(out.depth, camera.fx, rng) if sensor else out.depth
-    return depth, body_only, out.parts
+    appearance = appearance or looks.random_appearance(rng)
+    out = renderer.render(camera, transforms, appearance, scene, colour=False, parts=True, dark=sensor)
+    depth = kinect_depth(out.depth, camera.fx, rng, dark=out.dark) if sensor else out.depth
+    return depth, out.depth, out.parts
 
 
 def coco_annotation(annotation_id: int, image_id: int, frame: FrameTruth, vis: np.ndarray, body: Body,

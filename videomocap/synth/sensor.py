@@ -35,9 +35,11 @@ def projector_shadow(depth: np.ndarray, fx: float, baseline: float = KINECT_BASE
 
 
 def kinect_depth(depth: np.ndarray, fx: float, rng: np.random.Generator, *, noise_px: float = 0.07,
-                 edge_holes: float = 0.5, grazing_cos: float = 0.15) -> np.ndarray:
+                 edge_holes: float = 0.5, grazing_cos: float = 0.15, dark: np.ndarray | None = None,
+                 dark_loss: float = 0.6) -> np.ndarray:
     """A Kinect-like reading ``(H, W) float32`` metres (NaN = no reading) of a clean ``depth``
-    render ``(H, W)`` (NaN = nothing) taken with focal length ``fx`` pixels."""
+    render ``(H, W)`` (NaN = nothing) taken with focal length ``fx`` pixels. ``dark (H, W)``
+    marks IR-dark surfaces (hair), lost in blobs with probability ``dark_loss``."""
     h, w = depth.shape
     fb = KINECT_NATIVE_FX * KINECT_BASELINE_M  # disparity in native pixels: d = f_native b / z
     valid = np.isfinite(depth)
@@ -60,6 +62,9 @@ def kinect_depth(depth: np.ndarray, fx: float, rng: np.random.Generator, *, nois
     if grazing_cos > 0:
         cos = _view_cosine(filled, fx, gx, gy)
         holes |= valid & (cos < grazing_cos * rng.uniform(0.5, 1.5, size=(h, w)))
+    if dark is not None and dark.any():
+        blobs = cv2.resize(rng.uniform(size=(max(2, h // 8), max(2, w // 8))), (w, h), interpolation=cv2.INTER_LINEAR)
+        holes |= dark & (blobs < dark_loss)
     speckle = rng.uniform(size=(h, w)) < 0.002
     holes |= cv2.dilate(speckle.astype(np.uint8), np.ones((2, 2), np.uint8)).astype(bool)
     return np.where(holes, np.nan, out).astype(np.float32)
