@@ -17,9 +17,7 @@ from __future__ import annotations
 
 import gzip
 import math
-import os
 import re
-import tempfile
 import warnings
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -29,6 +27,7 @@ from typing import IO
 
 import numpy as np
 
+from videomocap.atomic import publish, temporary_beside
 from videomocap.errors import FormatError
 
 ROTATION_DOFS = ("rx", "ry", "rz")
@@ -510,14 +509,12 @@ def _fmt(value: float) -> str:
 
 
 class _AtomicText:
-    """A text file written to a temporary name in the target folder, renamed on ``commit()``."""
+    """A text file written to a temporary name in the target folder, published on ``commit()``."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
-        self.tmp = Path(tmp)
-        self.file: IO[str] = open(fd, "w", encoding="ascii", newline="\n")
+        self.tmp = temporary_beside(self.path)
+        self.file: IO[str] = open(self.tmp, "w", encoding="ascii", newline="\n")
         self.gzip = self.path.suffix == ".gz"
 
     def commit(self) -> None:
@@ -525,7 +522,7 @@ class _AtomicText:
         if self.gzip:
             data = self.tmp.read_bytes()
             self.tmp.write_bytes(gzip.compress(data, mtime=0))
-        os.replace(self.tmp, self.path)
+        publish(self.tmp, self.path)
 
     def abort(self) -> None:
         self.file.close()

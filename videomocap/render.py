@@ -9,14 +9,14 @@ Pillow. All outputs are written atomically.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from videomocap.atomic import atomic_path
 
 VIEWS = {
     "front": (0.0, 8.0),
@@ -200,13 +200,6 @@ def _frames_to_draw(n_frames: int, motion_fps: float, out_fps: float) -> np.ndar
     return np.arange(0, n_frames, step)
 
 
-def _atomic_target(path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    return Path(tmp)
-
-
 def render_positions(
     names: Sequence[str],
     parents: Sequence[int],
@@ -234,8 +227,7 @@ def render_positions(
     if positions.ndim != 3 or positions.shape[0] == 0:
         raise ValueError(f"positions must have shape (T>0, J, 3), got {positions.shape}")
     painter = SkeletonPainter(names, parents, positions, view=view, size=size, follow=follow, fps=fps)
-    tmp = _atomic_target(out)
-    try:
+    with atomic_path(out) as tmp:
         if kind == ".png":
             _contact_sheet(painter, positions.shape[0], fps, sheet_frames, tmp)
         else:
@@ -246,10 +238,6 @@ def render_positions(
                 write_mp4(tmp, images, size, rate)
             else:
                 _write_gif(tmp, images, rate)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return out
 
 
