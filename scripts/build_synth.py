@@ -34,7 +34,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from videomocap.body import HAIR_STYLES, KEYPOINT_NAMES, PART_NAMES, Body, Shape, data_root  # noqa: E402
+from videomocap.body import KEYPOINT_NAMES, PART_NAMES, Body, Shape, data_root, random_outfit  # noqa: E402
 from videomocap.skeleton import load_amc, load_asf  # noqa: E402
 from videomocap.synth import cameras, sample  # noqa: E402
 from videomocap.synth.clip import write_image, write_json  # noqa: E402
@@ -80,8 +80,9 @@ def build_shard(out: Path, modality: str, split: str, shard: int, size: int, see
         motion = _motion(asf, amc, fps)
         b = int(rng.integers(bodies_per_shard))
         if (c, b) not in bodies:
-            hair = [None, *HAIR_STYLES][int(rng.integers(len(HAIR_STYLES) + 1))]
-            bodies[(c, b)] = Body.from_skeleton(motion.skeleton, Shape.random(rng), hair=hair)
+            shape = Shape.random(rng)
+            hair, clothes = random_outfit(rng, shape)
+            bodies[(c, b)] = Body.from_skeleton(motion.skeleton, shape, hair=hair, clothes=clothes)
             if len(bodies) > 12:
                 bodies.pop(next(iter(bodies)))
         body = bodies[(c, b)]
@@ -115,7 +116,7 @@ def build_shard(out: Path, modality: str, split: str, shard: int, size: int, see
                  "parts_file": f"parts/{name}.png", "width": camera.width, "height": camera.height,
                  "modality": modality, "camera": camera.to_json(), "asf": Path(asf).name, "amc": Path(amc).name,
                  "subject": Path(asf).name.split(".")[0], "frame_index": frame, "shape": body.shape.__dict__,
-                 "hair": body.hair}
+                 "hair": body.hair, "clothes": list(body.clothes)}
         images.append(entry)
         person = np.where(parts < 254, depth, np.nan)  # the body alone, for the box
         annotations.append(sample.coco_annotation(index + 1, index + 1, truth, vis, body, person))

@@ -171,3 +171,24 @@ def test_hair_proxies_ride_on_the_head(clip):
         assert np.percentile(np.linalg.norm(posed[:, hair] - top[:, None], axis=-1), 90) < 0.35
     with pytest.raises(ValueError, match="hair style"):
         Body.from_skeleton(skeleton, hair="mohawk")
+
+
+def test_garment_proxies_replace_the_skin_under_them(clip):
+    skeleton, dofs = clip
+    from videomocap.body import CLOTH, CLOTHES, SKIN
+
+    bald = Body.from_skeleton(skeleton)
+    for garment in CLOTHES:
+        body = Body.from_skeleton(skeleton, clothes=(garment,))
+        cloth = body.materials == CLOTH
+        drawn = np.unique(body.faces)
+        assert cloth.sum() > 1000 and np.isin(np.flatnonzero(cloth), drawn).mean() > 0.95
+        # fewer skin faces are drawn: the garment's delete_verts are hidden
+        skin_faces = (body.materials[body.faces] == SKIN).all(axis=1).sum()
+        assert skin_faces < len(bald.faces) - 500
+        # the garment lies on the body: its posed vertices are near the capsule surfaces
+        capsules = body.capsules(dofs[:1])[0]
+        d = _distance_to_capsules(body.skin(dofs[0])[cloth], capsules, body.capsule_radii).min(axis=1)
+        assert np.median(np.abs(d)) < 0.04, garment
+    with pytest.raises(ValueError, match="garment"):
+        Body.from_skeleton(skeleton, clothes=("kilt",))

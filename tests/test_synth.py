@@ -33,7 +33,8 @@ def renderer():
 def clip(cmu_dir, data_dir):
     skeleton = load_asf(cmu_dir / "02" / "02.asf.gz")
     motion = load_amc(cmu_dir / "02" / "02_01.amc.gz", skeleton).grounded()
-    body = Body.from_skeleton(skeleton, Shape.random(np.random.default_rng(5)), hair="bob02")
+    body = Body.from_skeleton(skeleton, Shape.random(np.random.default_rng(5)), hair="bob02",
+                              clothes=("male_casualsuit02", "shoes03"))
     return body, motion
 
 

@@ -67,8 +67,10 @@ N_BODY_VERTICES = 13380  # vertices 0..13379 are the skin (group "body"); the re
 SURFACE_GROUPS = ("body", "helper-l-eye", "helper-r-eye")
 SURFACE_VERTICES = np.r_[0:N_BODY_VERTICES, 14598:14742]
 N_INFLUENCES = 4
-SKIN, EYE, HAIR = 0, 1, 2  # Body.materials
+SKIN, EYE, HAIR, CLOTH = 0, 1, 2, 3  # Body.materials
 HAIR_STYLES = ("short02", "bob02", "ponytail01")  # MakeHuman hair proxies in body/proxies (CC0)
+SUITS = ("male_worksuit01", "male_casualsuit02", "female_casualsuit01", "female_sportsuit01")
+CLOTHES = (*SUITS, "shoes03")  # MakeHuman garment proxies (CC0)
 
 # Keypoint tolerance (metres) behind the visible surface before a point counts as occluded:
 # surface landmarks sit on the skin, joint centres inside a limb.
@@ -222,6 +224,20 @@ class Shape:
                     for w, ww in weight.items():
                         out[f"universal-{g}-{a}-{m}-{w}"] = wg * wa * wm * ww
         return {k: v for k, v in out.items() if v > 1e-4}
+
+
+def random_outfit(rng: np.random.Generator, shape: Shape) -> tuple[str | None, tuple[str, ...]]:
+    """A random ``(hair, clothes)`` for ``Body.from_skeleton``: hair or none (1 in 4), a suit
+    half the time (mostly of the shape's gender), shoes 3 times in 5."""
+    hair = [None, *HAIR_STYLES][int(rng.integers(len(HAIR_STYLES) + 1))]
+    clothes: list[str] = []
+    if rng.uniform() < 0.5:
+        female = rng.uniform() < (0.85 if shape.gender < 0.5 else 0.15)
+        pool = [s for s in SUITS if s.startswith("female") == female]
+        clothes.append(pool[int(rng.integers(len(pool)))])
+    if rng.uniform() < 0.6:
+        clothes.append("shoes03")
+    return hair, tuple(clothes)
 
 
 def shaped_vertices(shape: Shape, assets: MeshAssets | None = None) -> np.ndarray:
@@ -474,18 +490,24 @@ class Body:
     capsule_local: np.ndarray  # (C, 2, 4) homogeneous bind-space end points
     capsule_radii: np.ndarray  # (C,) metres
     girth_scale: float
-    materials: np.ndarray  # (V,) int: SKIN, EYE or HAIR
+    materials: np.ndarray  # (V,) int: SKIN, EYE, HAIR or CLOTH
     hair: str | None  # HAIR_STYLES name or None
+    clothes: tuple[str, ...]  # CLOTHES names
     bone_along: np.ndarray = field(repr=False)  # (V,) position along the vertex's part, 0..1
 
     @classmethod
-    def from_skeleton(cls, skeleton: Skeleton, shape: Shape | None = None, hair: str | None = None) -> Body:
+    def from_skeleton(cls, skeleton: Skeleton, shape: Shape | None = None, hair: str | None = None,
+                      clothes: tuple[str, ...] = ()) -> Body:
         """Fit the MakeHuman mesh with ``shape`` (default: MakeHuman's average human) to
         ``skeleton`` (any CMU ASF skeleton, any bone lengths), with a ``hair`` proxy from
-        ``HAIR_STYLES`` (appended to the surface, ``materials == HAIR``) or none. Raises
-        ``ValueError`` if the skeleton lacks one of the 31 CMU bones or the style is unknown."""
+        ``HAIR_STYLES`` and garment proxies from ``CLOTHES`` (appended to the surface,
+        ``materials`` HAIR / CLOTH; the skin faces under a garment are dropped). Raises
+        ``ValueError`` if the skeleton lacks one of the 31 CMU bones or a style is unknown."""
         if hair is not None and hair not in HAIR_STYLES:
             raise ValueError(f"unknown hair style {hair!r}; choose from {HAIR_STYLES}")
+        for name in clothes:
+            if name not in CLOTHES:
+                raise ValueError(f"unknown garment {name!r}; choose from {CLOTHES}")
         shape = shape or Shape()
         missing = [name for name in PART_NAMES if name not in skeleton.names]
         if missing:
@@ -534,14 +556,22 @@ class Body:
         faces, face_uvs, uvs = remap[assets.faces], assets.face_uvs, assets.uvs
         skin_dense = dense[SURFACE_VERTICES]
         materials = np.where(np.arange(len(skin_vertices)) < N_BODY_VERTICES, SKIN, EYE)
-        if hair is not None:
-            p_vertices, p_faces, p_uvs, p_face_uvs, p_dense = _fit_proxy(hair, vertices, dense)
+        proxies = [(name, CLOTH) for name in clothes] + ([(hair, HAIR)] if hair else [])
+        hidden = np.zeros(len(vertices), bool)
+        for name, material in proxies:
+            p_vertices, p_faces, p_uvs, p_face_uvs, p_dense, p_hidden = _fit_proxy(name, vertices, dense)
+            hidden[p_hidden] = True
             faces = np.concatenate([faces, p_faces + len(skin_vertices)])
             face_uvs = np.concatenate([face_uvs, p_face_uvs + len(uvs)])
             uvs = np.concatenate([uvs, p_uvs])
             skin_vertices = np.concatenate([skin_vertices, p_vertices])
             skin_dense = np.concatenate([skin_dense, p_dense])
-            materials = np.concatenate([materials, np.full(len(p_vertices), HAIR)])
+            materials = np.concatenate([materials, np.full(len(p_vertices), material)])
+        if hidden.any():  # skin faces under a garment go (the garment's delete_verts)
+            n_mesh = len(assets.faces)
+            keep = np.ones(len(faces), bool)
+            keep[:n_mesh] = ~hidden[assets.faces].any(axis=1)
+            faces, face_uvs = faces[keep], face_uvs[keep]
         columns, top = _top_influences(skin_dense)
         influences = np.asarray(joints, dtype=np.int32)[columns]
         part_labels = np.argmax(skin_dense, axis=1)
@@ -572,6 +602,7 @@ class Body:
         body = cls(
             skeleton=skeleton, shape=shape, bind_vertices=skin_vertices, bind_normals=normals,
             faces=faces, face_uvs=face_uvs, uvs=uvs, influences=influences, materials=materials, hair=hair,
+            clothes=tuple(clothes),
             influence_weights=top, part_labels=part_labels, bind=bind, segment_vectors=segment_vectors,
             landmark_weights=landmark_weights, capsule_bones=np.zeros(0, dtype=np.int64),
             capsule_local=np.zeros((0, 2, 4)), capsule_radii=np.zeros(0), girth_scale=girth,
@@ -653,9 +684,10 @@ def _fit_proxy(name: str, vertices: np.ndarray, dense: np.ndarray
     """A MakeHuman proxy fitted to the (shaped) mesh by its ``.mhclo``: each proxy vertex is
     ``sum w_i V[v_i] + offset * s`` (s: the mesh's extent between the ``*_scale`` reference
     vertices over the factor), skinned with the same blend of the base weights. Returns
-    (vertices (N, 3) m, triangles (F, 3), uvs (U, 2), face uvs (F, 3), weights (N, J))."""
+    (vertices (N, 3) m, triangles (F, 3), uvs (U, 2), face uvs (F, 3), weights (N, J), the
+    base vertices it hides (M,))."""
     folder = body_dir() / "proxies" / name
-    refs, coefs, offsets, scales, in_verts = [], [], [], {}, False
+    refs, coefs, offsets, scales, in_verts, deleted, in_delete = [], [], [], {}, False, [], False
     for line in _read_text(folder / f"{name}.mhclo.gz").splitlines():
         words = line.split()
         if not words or words[0].startswith("#"):
@@ -672,8 +704,13 @@ def _fit_proxy(name: str, vertices: np.ndarray, dense: np.ndarray
             refs.append([int(words[0])] * 3)
             coefs.append([1.0, 0.0, 0.0])
             offsets.append([0.0, 0.0, 0.0])
-        elif words[0] == "delete_verts":  # its index lists are not proxy vertices
-            in_verts = False
+        elif words[0] == "delete_verts":  # base vertices hidden under the garment: "a - b" ranges
+            in_verts, in_delete = False, True
+        elif in_delete and words[0].isdigit():
+            numbers = line.replace(" - ", "-").split()
+            for token in numbers:
+                a, _, b = token.partition("-")
+                deleted.extend(range(int(a), int(b or a) + 1))
     refs, coefs, offsets = np.asarray(refs), np.asarray(coefs), np.asarray(offsets)
     s = np.array([abs(vertices[scales[a][0], i] - vertices[scales[a][1], i]) / scales[a][2]
                   for i, a in enumerate("xyz")])  # offsets are in mesh units: offset * (extent in m / factor) is metres
@@ -692,7 +729,8 @@ def _fit_proxy(name: str, vertices: np.ndarray, dense: np.ndarray
             for i in range(1, len(v) - 1):
                 faces.append([v[0], v[i], v[i + 1]])
                 face_uvs.append([t[0], t[i], t[i + 1]])
-    return fitted, np.asarray(faces), np.asarray(uvs) if uvs else np.zeros((1, 2)), np.asarray(face_uvs), weights
+    uvs = np.asarray(uvs) if uvs else np.zeros((1, 2))
+    return fitted, np.asarray(faces), uvs, np.asarray(face_uvs), weights, np.asarray(deleted, dtype=np.int64)
 
 
 def _fit_capsules(body: Body, joints: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -89,6 +89,9 @@ def random_appearance(rng: np.random.Generator) -> Appearance:
         elif bare in ("foot", "toes") and shoes:
             garment, cut = SHOES, 2.0
         rules[index, :2] = garment, cut
+        # garment proxies (suits, shoes) take their part's garment colour
+        rules[index, 3] = SHOES if bare in ("foot", "toes") else BOTTOM if (
+            name == "root" or bare in ("hipjoint", "femur", "tibia")) else TOP
         if name in ("root", "lowerback", "upperback") or bare == "hipjoint":
             rules[index, 2] = 1.0  # split by the waist line
         elif name in ("thorax", "lowerneck") or bare == "clavicle":

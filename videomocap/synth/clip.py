@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from videomocap.body import HAIR_STYLES, KEYPOINT_NAMES, PART_NAMES, Body, Shape
+from videomocap.body import KEYPOINT_NAMES, PART_NAMES, Body, Shape, random_outfit
 from videomocap.skeleton import Motion, load_amc, load_asf
 from videomocap.synth import appearance as looks
 from videomocap.synth import cameras, sample
@@ -91,8 +91,9 @@ def synthesize_clip(asf: str | Path, amc: str | Path, out_dir: str | Path, *, mo
     frames = np.arange(0, motion.n_frames, max(1, int(every)))
     if max_frames is not None:
         frames = frames[:max_frames]
-    hair = [None, *HAIR_STYLES][int(rng.integers(len(HAIR_STYLES) + 1))]
-    body = Body.from_skeleton(skeleton, Shape.random(rng), hair=hair)
+    shape = Shape.random(rng)
+    hair, clothes = random_outfit(rng, shape)
+    body = Body.from_skeleton(skeleton, shape, hair=hair, clothes=clothes)
     look = looks.random_appearance(rng)
     renderer = renderer or Renderer()
     renderer.set_body(body)
@@ -161,7 +162,8 @@ def synthesize_clip(asf: str | Path, amc: str | Path, out_dir: str | Path, *, mo
     document = {
         "info": {"description": "videomocap synthetic renders", "asf": str(asf), "amc": str(amc), "seed": seed,
                  "every": int(every), "fps": motion.fps, "modalities": list(modalities),
-                 "shape": body.shape.__dict__, "hair": body.hair, "part_names": list(PART_NAMES)},
+                 "shape": body.shape.__dict__, "hair": body.hair, "clothes": list(body.clothes),
+                 "part_names": list(PART_NAMES)},
         "images": images, "annotations": annotations, "categories": [sample.COCO_CATEGORY],
         "keypoint_names": list(KEYPOINT_NAMES),
     }

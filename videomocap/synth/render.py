@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from videomocap.body import EYE, HAIR, N_BODY_VERTICES, PART_NAMES, Body
+from videomocap.body import CLOTH, EYE, HAIR, N_BODY_VERTICES, PART_NAMES, Body
 from videomocap.synth.cameras import Camera
 
 BACKGROUND_LABEL = 255
@@ -65,7 +65,8 @@ _BODY_FS = """
 #version 330
 uniform sampler2D skin;
 uniform vec3 skin_tint;
-uniform vec4 rules[%(P)d];      // per part: x = garment id (0 skin), y = cut: applies where along <= y
+uniform vec4 rules[%(P)d];      // per part: x garment (0 skin), y cut (applies where along <= y),
+                                // z split (1 waist, 2 collar), w garment of proxy clothes there
 uniform vec3 colour_a[4];
 uniform vec3 colour_b[4];
 uniform vec2 pattern[4];        // x = kind (0 solid, 1 stripes, 2 checks, 3 mottled), y = period (m)
@@ -91,9 +92,11 @@ void main() {
     vec3 base = texture(skin, v_uv).rgb * skin_tint;
     vec4 rule = rules[v_part];
     int g = int(rule.x + 0.5);
-    if (rule.z > 1.5) g = (v_bind.y < collar || abs(v_bind.x) > 0.11) ? 1 : 0;  // shirt below the collar
+    bool cloth = v_scalp > 7.5;  // a garment proxy: always its part's garment
+    if (cloth) g = rule.z > 0.5 && rule.z < 1.5 ? (v_bind.y < waist ? 2 : 1) : max(int(rule.w + 0.5), 1);
+    else if (rule.z > 1.5) g = (v_bind.y < collar || abs(v_bind.x) > 0.11) ? 1 : 0;  // shirt below the collar
     else if (rule.z > 0.5) g = v_bind.y < waist ? 2 : 1;  // torso parts: trousers below the waist line
-    if (g > 0 && v_along <= rule.y) {
+    if (g > 0 && (cloth || v_along <= rule.y)) {
         vec2 pat = pattern[g];
         float t = 0.0;
         if (pat.x > 0.5 && pat.x < 1.5) t = step(0.5, fract(v_bind.y / pat.y));
@@ -102,7 +105,8 @@ void main() {
         else if (pat.x > 2.5) t = 0.5 * hash(floor(v_bind / pat.y));
         base = mix(colour_a[g], colour_b[g], t);
     }
-    if (v_scalp > 3.5) base = hair_colour * (0.8 + 0.4 * hash(floor(v_bind * 400.0)));  // hair proxy
+    if (cloth) {}
+    else if (v_scalp > 3.5) base = hair_colour * (0.8 + 0.4 * hash(floor(v_bind * 400.0)));  // hair proxy
     else if (v_scalp > 1.5) base = v_scalp > 2.5 ? vec3(0.12, 0.08, 0.05) : vec3(0.85, 0.83, 0.8);  // iris, sclera
     else if (hair_on > 0.5 && v_scalp > 0.5) base = hair_colour * (0.85 + 0.3 * hash(floor(v_bind * 300.0)));
     vec3 n = normalize(v_normal);
@@ -112,7 +116,7 @@ void main() {
     float spec = pow(max(dot(reflect(-light_dir, n), -view_dir), 0.0), 16.0) * 0.08;
     vec3 c = base * (ambient + (1.0 - ambient) * lambert) * light_colour + spec;
     // alpha carries the IR-dark flag (hair) for the depth sensor model
-    bool dark = v_scalp > 3.5 || (hair_on > 0.5 && v_scalp > 0.5 && v_scalp < 1.5);
+    bool dark = (v_scalp > 3.5 && v_scalp < 7.5) || (hair_on > 0.5 && v_scalp > 0.5 && v_scalp < 1.5);
     out_colour = vec4(clamp(c, 0.0, 1.0), dark ? 0.5 : 1.0);
     out_z = v_z;
     out_part = float(v_part) / 255.0;
@@ -184,7 +188,8 @@ def body_vertex_table(body: Body) -> tuple[np.ndarray, np.ndarray]:
     table[:, 12:16] = body.influence_weights[v]
     table[:, 16] = body.part_labels[v]
     table[:, 17] = body.bone_along[v]
-    table[:, 18] = body_scalp_mask(body)[v] + 2.0 * _eye_material(body)[v] + 4.0 * (body.materials[v] == HAIR)
+    table[:, 18] = (body_scalp_mask(body)[v] + 2.0 * _eye_material(body)[v] + 4.0 * (body.materials[v] == HAIR)
+                    + 8.0 * (body.materials[v] == CLOTH))
     return table, triangles
 
 
