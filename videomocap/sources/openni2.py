@@ -217,7 +217,8 @@ class _OpenNI2Source(FrameSource):
             stream.stop()
         if streams and self._settle_s:
             # Stop every stream, let the driver's threads see it, then destroy: the Dummy
-            # driver crashes the process when one stream is destroyed while another runs.
+            # driver crashes the process when one stream is destroyed while another runs, and
+            # the file player may still be handing over the frame after the last one read.
             time.sleep(self._settle_s)
         for stream in streams:
             stream.close()
@@ -238,6 +239,8 @@ class OniFileSource(_OpenNI2Source):
     back. A damaged file (cut short, bad records) plays up to the damage, from a repaired copy
     in a temporary folder, and then raises ``SourceError`` saying what was wrong.
     """
+
+    _settle_s = 0.02
 
     def __init__(self, path: str | os.PathLike, *, depth: bool = True, color: bool = True):
         super().__init__()
@@ -262,7 +265,11 @@ class OniFileSource(_OpenNI2Source):
                               f"({info.damage or error})") from error
         try:
             device.playback.set_speed(-1.0)  # one frame per read: sequential, no drops
-            device.playback.set_repeat_enabled(False)
+            # Repeat on, although frames are read only once (the plan above counts them):
+            # at the end of a non-repeating file the player thread spins over its stream list
+            # without a lock, and destroying a stream then crashes it (1 close in ~500, seen
+            # with gdb in PlayerDevice::MainLoop). Repeating, it waits for the next read.
+            device.playback.set_repeat_enabled(True)
             self._open_streams(openni2, device, depth, color)
             used = {}
             if self._depth is not None:
