@@ -32,12 +32,20 @@ DATA = Path(os.environ.get("VIDEOMOCAP_DATA", Path(__file__).resolve().parents[2
 
 
 def best(func, repeats: int) -> float:
-    times = []
+    """Best wall time of ``repeats`` runs (seconds)."""
+    return best_both(func, repeats)[0]
+
+
+def best_both(func, repeats: int) -> tuple[float, float]:
+    """Best wall time and best process CPU time of ``repeats`` runs: on a shared machine the CPU
+    time is what one core would take unloaded; the wall time is what a user waits."""
+    walls, cpus = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         func()
-        times.append(time.perf_counter() - start)
-    return min(times)
+        walls.append(time.perf_counter() - wall)
+        cpus.append(time.process_time() - cpu)
+    return min(walls), min(cpus)
 
 
 def main() -> None:
@@ -56,7 +64,7 @@ def main() -> None:
         bvh_s = best(lambda: write_bvh(Path(tmp) / "x.bvh", motion), max(1, args.repeats // 2))
     dofs = np.resize(motion.dofs, (10_000, skeleton.n_dofs))
     forward_kinematics(skeleton, dofs[:10])  # warm caches
-    fk_s = best(lambda: forward_kinematics(skeleton, dofs), args.repeats)
+    fk_s, fk_cpu_s = best_both(lambda: forward_kinematics(skeleton, dofs), args.repeats)
     rot_s = best(lambda: global_rotations(skeleton, dofs), args.repeats)
     single = dofs[:1]
     one_s = best(lambda: [forward_kinematics(skeleton, single) for _ in range(200)], 3) / 200
@@ -69,6 +77,7 @@ def main() -> None:
                 "write_amc_frames_per_s": round(amc.n_frames / write_s, 1),
                 "write_bvh_frames_per_s": round(motion.n_frames / bvh_s, 1),
                 "fk_10000_frames_ms": round(fk_s * 1000, 2),
+                "fk_10000_frames_cpu_ms": round(fk_cpu_s * 1000, 2),
                 "fk_frames_per_s": round(10_000 / fk_s, 1),
                 "global_rotations_10000_frames_ms": round(rot_s * 1000, 2),
                 "fk_single_frame_us": round(one_s * 1e6, 1),
