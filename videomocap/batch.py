@@ -375,7 +375,8 @@ def _outputs_exist(outdir: Path, record: dict) -> bool:
 
 @dataclass
 class BatchSummary:
-    """The end of a batch: counts, frames, wall time, and the failed inputs with their errors."""
+    """The end of a batch: counts, frames, wall time, the workers' CPU time on the inputs done,
+    and the failed inputs with their errors."""
 
     inputs: int = 0
     ok: int = 0
@@ -383,6 +384,7 @@ class BatchSummary:
     skipped: int = 0
     frames: int = 0
     seconds: float = 0.0
+    cpu_s: float = 0.0
     engine: dict = field(default_factory=dict)
     failures: list[tuple[str, str]] = field(default_factory=list)
     manifest: str = ""
@@ -397,7 +399,7 @@ class BatchSummary:
 
     def to_json(self) -> dict:
         return {"inputs": self.inputs, "ok": self.ok, "failed": self.failed, "skipped": self.skipped,
-                "frames": self.frames, "seconds": round(self.seconds, 3),
+                "frames": self.frames, "seconds": round(self.seconds, 3), "cpu_s": round(self.cpu_s, 3),
                 "clips_per_min": round(self.clips_per_min, 2), "frames_per_s": round(self.frames_per_s, 2),
                 "engine": self.engine, "manifest": self.manifest,
                 "failures": [{"input": i, "error": e} for i, e in self.failures]}
@@ -501,6 +503,7 @@ def run_batch(
                 result = outcome.result or {}
                 timings = {k: round(float(v), 6) for k, v in (result.get("timings") or {}).items()}
                 timings["total_s"] = round(outcome.seconds, 6)
+                timings["cpu_s"] = round(outcome.cpu_s, 6)
                 record.update(status="ok", error=None, input_sha256=result.get("input_sha256"),
                               frames=result.get("frames"), fps=result.get("fps"),
                               fitted_fraction=result.get("fitted_fraction"), timings=timings,
@@ -510,6 +513,7 @@ def run_batch(
                         record[name] = result[name]
                 summary.ok += 1
                 summary.frames += int(result.get("frames") or 0)
+                summary.cpu_s += outcome.cpu_s
             else:
                 record.update(status="failed", error=outcome.error, timings={"total_s": round(outcome.seconds, 6)})
                 summary.failed += 1

@@ -48,7 +48,8 @@ _LOADS: list[Any] = []
 class Outcome:
     """What came back for ``items[index]``: ``result`` (the function's dict) or ``error`` (one
     line: ``"SourceError: clip.mp4: cannot open"``), the worker that ran it (``host``, ``pid``),
-    ``seconds`` spent in the function, ``attempts`` (> 1 after a worker died under it) and
+    ``seconds`` spent in the function (wall) and ``cpu_s`` (CPU time of the worker process in it,
+    all threads: the cost on a dedicated core), ``attempts`` (> 1 after a worker died under it) and
     ``loads`` (models this worker process had loaded through ``worker_cache`` so far)."""
 
     index: int
@@ -57,6 +58,7 @@ class Outcome:
     host: str = ""
     pid: int = 0
     seconds: float = 0.0
+    cpu_s: float = 0.0
     attempts: int = 1
     loads: int = 0
     extra: dict = field(default_factory=dict)
@@ -109,7 +111,7 @@ def call_item(func_path: str, item: Any, options: dict, index: int = 0) -> Outco
     ``SystemExit`` propagate. This is the body of every engine's task.
     """
     limit_threads()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     outcome = Outcome(index=index, host=socket.gethostname(), pid=os.getpid())
     try:
         result = resolve(func_path)(item, options)
@@ -121,6 +123,7 @@ def call_item(func_path: str, item: Any, options: dict, index: int = 0) -> Outco
         outcome.error = f"{type(error).__name__}: {message}"
         outcome.extra["traceback"] = traceback.format_exc(limit=-3)
     outcome.seconds = time.perf_counter() - start
+    outcome.cpu_s = time.process_time() - cpu
     outcome.loads = len(_LOADS)
     return outcome
 
