@@ -679,13 +679,10 @@ class Body:
         return self.skin(np.zeros(self.skeleton.n_dofs))
 
 
-def _fit_proxy(name: str, vertices: np.ndarray, dense: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """A MakeHuman proxy fitted to the (shaped) mesh by its ``.mhclo``: each proxy vertex is
-    ``sum w_i V[v_i] + offset * s`` (s: the mesh's extent between the ``*_scale`` reference
-    vertices over the factor), skinned with the same blend of the base weights. Returns
-    (vertices (N, 3) m, triangles (F, 3), uvs (U, 2), face uvs (F, 3), weights (N, J), the
-    base vertices it hides (M,))."""
+@lru_cache(maxsize=16)
+def _proxy_file(name: str) -> tuple:
+    """Parsed ``.mhclo`` + ``.obj`` of a proxy: (refs (N, 3), coefs (N, 3), offsets (N, 3),
+    scales {axis: (v1, v2, factor)}, triangles (F, 3), uvs (U, 2), face uvs (F, 3), hidden (M,))."""
     folder = body_dir() / "proxies" / name
     refs, coefs, offsets, scales, in_verts, deleted, in_delete = [], [], [], {}, False, [], False
     for line in _read_text(folder / f"{name}.mhclo.gz").splitlines():
@@ -707,17 +704,9 @@ def _fit_proxy(name: str, vertices: np.ndarray, dense: np.ndarray
         elif words[0] == "delete_verts":  # base vertices hidden under the garment: "a - b" ranges
             in_verts, in_delete = False, True
         elif in_delete and words[0].isdigit():
-            numbers = line.replace(" - ", "-").split()
-            for token in numbers:
-                a, _, b = token.partition("-")
-                deleted.extend(range(int(a), int(b or a) + 1))
-    refs, coefs, offsets = np.asarray(refs), np.asarray(coefs), np.asarray(offsets)
-    s = np.array([abs(vertices[scales[a][0], i] - vertices[scales[a][1], i]) / scales[a][2]
-                  for i, a in enumerate("xyz")])  # offsets are in mesh units: offset * (extent in m / factor) is metres
-    fitted = np.einsum("nk,nki->ni", coefs, vertices[refs]) + offsets * s
-    weights = np.einsum("nk,nkj->nj", coefs, dense[refs])
-    weights = np.maximum(weights, 0.0)
-    weights /= weights.sum(axis=1, keepdims=True)
+            for token in line.replace(" - ", "-").split():
+                first, _, last = token.partition("-")
+                deleted.extend(range(int(first), int(last or first) + 1))
     uvs, faces, face_uvs = [], [], []
     for line in _read_text(folder / f"{name}.obj.gz").splitlines():
         if line.startswith("vt "):
@@ -729,8 +718,24 @@ def _fit_proxy(name: str, vertices: np.ndarray, dense: np.ndarray
             for i in range(1, len(v) - 1):
                 faces.append([v[0], v[i], v[i + 1]])
                 face_uvs.append([t[0], t[i], t[i + 1]])
-    uvs = np.asarray(uvs) if uvs else np.zeros((1, 2))
-    return fitted, np.asarray(faces), uvs, np.asarray(face_uvs), weights, np.asarray(deleted, dtype=np.int64)
+    return (np.asarray(refs), np.asarray(coefs), np.asarray(offsets), scales, np.asarray(faces),
+            np.asarray(uvs) if uvs else np.zeros((1, 2)), np.asarray(face_uvs), np.asarray(deleted, dtype=np.int64))
+
+
+def _fit_proxy(name: str, vertices: np.ndarray, dense: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A MakeHuman proxy fitted to the (shaped) mesh by its ``.mhclo``: each proxy vertex is
+    ``sum w_i V[v_i] + offset * s`` (s: the mesh's extent between the ``*_scale`` reference
+    vertices over the factor), skinned with the same blend of the base weights. Returns
+    (vertices (N, 3) m, triangles (F, 3), uvs (U, 2), face uvs (F, 3), weights (N, J), the
+    base vertices it hides (M,))."""
+    refs, coefs, offsets, scales, faces, uvs, face_uvs, deleted = _proxy_file(name)
+    s = np.array([abs(vertices[scales[a][0], i] - vertices[scales[a][1], i]) / scales[a][2]
+                  for i, a in enumerate("xyz")])  # offsets are in mesh units: offset * (extent in m / factor) is metres
+    fitted = np.einsum("nk,nki->ni", coefs, vertices[refs]) + offsets * s
+    weights = np.maximum(np.einsum("nk,nkj->nj", coefs, dense[refs]), 0.0)
+    weights /= weights.sum(axis=1, keepdims=True)
+    return fitted, faces, uvs, face_uvs, weights, deleted
 
 
 def _fit_capsules(body: Body, joints: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
