@@ -311,6 +311,24 @@ def test_sigint_mid_batch_then_rerun_skips_the_finished_inputs(tmp_path):
     check_resumed(videos, out, first, second)
 
 
+def test_a_workers_memory_stays_flat_whatever_the_video_length(tmp_path):
+    peaks = {}
+    for frames in (20, 300):  # 300 frames of 640 x 480 RGB held in memory would be 276 MB
+        folder = tmp_path / f"v{frames}"
+        folder.mkdir()
+        writer = cv2.VideoWriter(str(folder / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30, (640, 480))
+        ramp = np.tile(np.arange(640, dtype=np.uint8)[None, :, None], (480, 1, 3))
+        for i in range(frames):
+            writer.write(np.roll(ramp, 7 * i, axis=1))
+        writer.release()
+        with LocalEngine(1) as engine:  # a fresh worker per length
+            summary = run_batch([str(folder)], tmp_path / f"out{frames}", task="decode", engine=engine,
+                                progress=False)
+        assert summary.ok == 1 and summary.frames == frames
+        peaks[frames] = read_manifest(tmp_path / f"out{frames}" / MANIFEST)[0]["worker"]["max_rss_mb"]
+    assert peaks[20] > 0 and peaks[300] - peaks[20] < 40, peaks
+
+
 def test_models_load_once_per_worker_and_export_bvh_matches_write_bvh(tmp_path):
     from videomocap.bvh import write_bvh
     from videomocap.skeleton import load_amc, load_asf

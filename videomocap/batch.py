@@ -497,7 +497,8 @@ def run_batch(
             size, mtime = stats[item.key]
             record = {**base, "input": item.key, "relative": str(item.relative), "input_size": size,
                       "input_mtime_ns": mtime, "engine": runner.name, "attempts": outcome.attempts,
-                      "worker": {"host": outcome.host, "pid": outcome.pid, "models_loaded": outcome.loads},
+                      "worker": {"host": outcome.host, "pid": outcome.pid, "models_loaded": outcome.loads,
+                                 "max_rss_mb": round(outcome.max_rss_mb, 1)},
                       "finished_at": _now()}
             if outcome.ok:
                 result = outcome.result or {}

@@ -50,7 +50,8 @@ class Outcome:
     line: ``"SourceError: clip.mp4: cannot open"``), the worker that ran it (``host``, ``pid``),
     ``seconds`` spent in the function (wall) and ``cpu_s`` (CPU time of the worker process in it,
     all threads: the cost on a dedicated core), ``attempts`` (> 1 after a worker died under it) and
-    ``loads`` (models this worker process had loaded through ``worker_cache`` so far)."""
+    ``loads`` (models this worker process had loaded through ``worker_cache`` so far) and
+    ``max_rss_mb`` (the worker process's peak resident memory so far, MiB)."""
 
     index: int
     result: dict | None = None
@@ -61,6 +62,7 @@ class Outcome:
     cpu_s: float = 0.0
     attempts: int = 1
     loads: int = 0
+    max_rss_mb: float = 0.0
     extra: dict = field(default_factory=dict)
 
     @property
@@ -125,7 +127,16 @@ def call_item(func_path: str, item: Any, options: dict, index: int = 0) -> Outco
     outcome.seconds = time.perf_counter() - start
     outcome.cpu_s = time.process_time() - cpu
     outcome.loads = len(_LOADS)
+    outcome.max_rss_mb = _peak_rss_mb()
     return outcome
+
+
+def _peak_rss_mb() -> float:
+    try:
+        import resource
+    except ImportError:  # not POSIX
+        return 0.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
 class Engine:
