@@ -510,3 +510,99 @@ def _add_batch(subparsers: argparse._SubParsersAction) -> None:
         return 1 if summary.failed else 0
 
     p.set_defaults(func=run)
+
+
+@subcommand
+def _add_capture(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "capture",
+        help="motion capture: video, image folder, webcam or depth camera in, ASF/AMC out",
+        description="Fit a CMU-convention skeleton to the person in INPUT (a video, an image folder, a "
+        "webcam such as /dev/video0; depth inputs: .oni, openni2:, depth sequences) and write OUT.amc "
+        "with its ASF. With no INPUT, the default webcam. Ctrl-C keeps what was captured.",
+    )
+    p.add_argument("input", nargs="?", metavar="INPUT", help="video file, image folder, device (default: webcam)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.amc", help="the motion (AMC)")
+    p.add_argument("--asf", help="where to write the skeleton (default: OUT.asf)")
+    p.add_argument("--joints", metavar="OUT.json", help="3D joints per frame (metres, camera frame)")
+    p.add_argument("--keypoints", metavar="OUT.json", help="the 2D keypoints per frame")
+    p.add_argument("--keypoints-in", metavar="FILE", help="use these 2D keypoints (a --keypoints file or a "
+                   "'videomocap synth' annotations.json) instead of the keypoint model")
+    p.add_argument("--overlay", metavar="OUT.mp4", help="the input with keypoints and the fitted skeleton")
+    p.add_argument("--no-prior", action="store_true", help="switch the CMU motion prior off (for comparison)")
+    p.add_argument("--live", action="store_true", help="causal real-time mode (fixed small lag)")
+    p.add_argument("--height-m", type=float, default=1.70, help="performer height in metres (default 1.70)")
+    p.add_argument("--fov-deg", type=float, help="horizontal field of view guess (default 60)")
+    p.add_argument("--intrinsics", metavar="FILE", help="camera intrinsics JSON (fx, fy, cx, cy, width, height)")
+    p.add_argument("--max-frames", type=int, help="stop after this many frames")
+
+    def run(args: argparse.Namespace) -> int:
+        from pathlib import Path
+
+        from videomocap.capture import capture
+
+        if not str(args.output).lower().endswith(".amc"):
+            raise UsageError(f"-o must end in .amc, got {args.output!r}")
+        if not 0.5 < args.height_m < 2.6:
+            raise UsageError(f"--height-m must be between 0.5 and 2.6, got {args.height_m}")
+        if args.fov_deg is not None and not 1.0 < args.fov_deg < 179.0:
+            raise UsageError(f"--fov-deg must be between 1 and 179, got {args.fov_deg}")
+        if args.intrinsics and args.fov_deg is not None:
+            raise UsageError("give --intrinsics or --fov-deg, not both")
+        if args.max_frames is not None and args.max_frames < 1:
+            raise UsageError(f"--max-frames must be >= 1, got {args.max_frames}")
+        if args.overlay and not str(args.overlay).lower().endswith(".mp4"):
+            raise UsageError(f"--overlay must end in .mp4, got {args.overlay!r}")
+        if args.intrinsics and not Path(args.intrinsics).is_file():
+            raise FileNotFoundError(f"no such file: {args.intrinsics}")
+        options = {}
+        if args.keypoints_in:
+            options["keypoints_in"] = args.keypoints_in
+        if args.max_frames:
+            options["max_frames"] = args.max_frames
+        if args.input is None:
+            print("videomocap capture: no INPUT, using the default webcam", file=sys.stderr)
+        summary = capture(
+            args.input, args.output, asf=args.asf, joints=args.joints, keypoints=args.keypoints,
+            overlay=args.overlay, use_prior=not args.no_prior, live=args.live, height_m=args.height_m,
+            fov_deg=args.fov_deg, intrinsics=args.intrinsics, progress=sys.stderr.isatty(), **options,
+        )
+        line = summary.line() if hasattr(summary, "line") else str(summary)
+        print(f"videomocap capture: {line}")
+        for name, path in getattr(summary, "outputs", {}).items():
+            print(f"  {name:<9} {path}")
+        return 0
+
+    p.set_defaults(func=run)
+
+
+@subcommand
+def _add_detect(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "detect",
+        help="2D keypoints of one person per frame (the project's keypoint model)",
+        description="Run the keypoint model (models/keypoints.onnx) on INPUT: a folder of images (one person "
+        "each) or anything a source opens (video, image sequence, webcam), tracking the person from frame "
+        "to frame. Writes KP.json: joint_names and, per frame, index, image and keypoints [x, y, "
+        "confidence] in input pixels.",
+    )
+    p.add_argument("input", metavar="INPUT", help="image folder, video file, image sequence or device")
+    p.add_argument("-o", "--output", required=True, metavar="KP.json", help="the keypoints")
+    p.add_argument("--overlay", metavar="OUT.mp4", help="the frames with the keypoints drawn (H.264)")
+    p.add_argument("--model", metavar="MODEL.onnx", help="another keypoint model (with its .json sidecar)")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime threads (default 2)")
+
+    def run(args: argparse.Namespace) -> int:
+        from videomocap.detection import run_detect
+
+        if args.overlay and not str(args.overlay).lower().endswith(".mp4"):
+            raise UsageError(f"--overlay must end in .mp4, got {args.overlay!r}")
+        if args.threads < 1:
+            raise UsageError(f"--threads must be >= 1, got {args.threads}")
+        result = run_detect(args.input, args.output, overlay=args.overlay, model_path=args.model,
+                            threads=args.threads)
+        print(f"videomocap detect: {result['frames']} frames in {result['seconds']:.2f} s "
+              f"({result['fps']:.1f} fps) -> {args.output}")
+        return 0
+
+    p.set_defaults(func=run)

@@ -25,7 +25,7 @@ def estimate_floor(foot_points: np.ndarray, up: np.ndarray = UP) -> tuple[np.nda
     """Floor ``(normal, offset)`` from foot points ``(T, F, 3)`` (NaN rows: not fitted).
 
     Per frame the lowest point along ``up``; a plane through the lower half of them (robust to
-    jumps) when they spread over at least 0.5 m both ways, else the plane normal to ``up``
+    jumps) when they spread (standard deviation) over 10 cm both ways, else the plane normal to ``up``
     through their 10th percentile height (a person standing still shows no floor tilt).
     """
     up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
@@ -43,7 +43,7 @@ def estimate_floor(foot_points: np.ndarray, up: np.ndarray = UP) -> tuple[np.nda
         _, singular, vt = np.linalg.svd(centred, full_matrices=False)
         spread = singular[:2] / np.sqrt(len(low))
         candidate = vt[2] * np.sign(vt[2] @ up)
-        if spread.min() > 0.25 and candidate @ up > np.cos(np.radians(30)):
+        if spread.min() > 0.1 and candidate @ up > np.cos(np.radians(30)):
             normal = candidate
     offset = -float(np.percentile(lowest @ normal, 10))
     return normal, offset

@@ -31,7 +31,7 @@ import numpy as np
 
 from videomocap.body import KEYPOINT_NAMES, Body
 from videomocap.fitting.kinematics import LandmarkKinematics
-from videomocap.skeleton import Skeleton
+from videomocap.skeleton import Skeleton, clip_dofs
 
 # world (x right, y up, z to the camera) -> camera (OpenCV: x right, y down, z forward)
 CAMERA_FROM_WORLD = np.diag([1.0, -1.0, -1.0])
@@ -55,14 +55,16 @@ _FREE = ("head", "lclavicle", "rclavicle", "lhumerus", "rhumerus", "lradius", "r
 
 @dataclass(frozen=True)
 class FitSettings:
-    """The fitter's knobs (defaults chosen on renders of train subjects, ``scripts/bench_capture.py``).
+    """The fitter's knobs (defaults set by hand on renders of val-subject clips, ``scripts/bench_capture.py``).
 
     ``pixel_std`` keypoint noise as a fraction of the person's height in pixels; ``robust``
     the Cauchy scale in those units; ``min_confidence``, ``min_keypoints`` below which a
     keypoint is ignored / a frame is not fitted; ``pose_weight`` of the prior's pose term;
     ``temporal_std`` per frame at 30 fps (radians; ``translation_std`` metres); ``limit_std``
     radians; ``contact_std`` metres; ``iterations`` per tracked frame, ``search_iterations`` per
-    heading hypothesis; ``rest_std`` radians, a weak pull of the joint angles to the rest pose;
+    heading hypothesis; ``repair_swaps`` relabels left/right pairs against the prediction;
+    ``restart_iterations`` of the second start per tracked frame (0: none); ``rest_std``
+    radians, a weak pull of the joint angles to the rest pose;
     ``lost_error`` median robust error (in ``pixel_std``) that counts as lost.
     """
 
@@ -80,6 +82,8 @@ class FitSettings:
     iterations: int = 5
     search_iterations: int = 20
     search_headings: int = 8
+    restart_iterations: int = 8
+    repair_swaps: bool = True
     lost_error: float = 4.0
 
 
@@ -136,6 +140,27 @@ def person_height_px(keypoints: np.ndarray, min_confidence: float) -> float:
     return float(max(20.0, y.max() - y.min(), 0.5 * (x.max() - x.min())))
 
 
+def neutral_dofs(skeleton: Skeleton) -> np.ndarray:
+    """Dofs ``(D,)`` of a person standing with the arms down (the search's start; CMU's rest
+    pose holds the arms out sideways, which tends to end in the wrong depth for the arms)."""
+    from videomocap.rotations import axis_rotation
+    from videomocap.skeleton import dofs_from_global_rotations
+
+    rotations = np.tile(np.eye(3), (skeleton.n_joints, 1, 1))
+    for side, angle in (("l", -np.pi / 2), ("r", np.pi / 2)):
+        if f"{side}humerus" not in skeleton.names:
+            continue
+        arm = skeleton.index(f"{side}humerus")
+        down = axis_rotation("Z", np.float64(angle))
+        for j in range(skeleton.n_joints):
+            b = j
+            while b >= 0 and b != arm:
+                b = int(skeleton.parents[b])
+            if b == arm:
+                rotations[j] = down
+    return clip_dofs(skeleton, dofs_from_global_rotations(skeleton, rotations, skeleton.root_position))
+
+
 class MonocularFitter:
     """Stateful per-frame fitter (see the module docstring).
 
@@ -172,6 +197,15 @@ class MonocularFitter:
         self._torso_m = float(np.linalg.norm(rest[list(TORSO[:2])].mean(0) - rest[list(TORSO[2:])].mean(0)))
         self._height_m = float(rest[_NAME["head_top"], 1] - rest[list(FOOT_POINTS), 1].min())
         self._joint_keypoints = self._observed_by()
+        self._neutral = neutral_dofs(self.skeleton)
+        self._neutral_params = np.linalg.lstsq(self.A, self._neutral, rcond=None)[0]
+        self._root_params = np.flatnonzero(np.any(self.A[self.root_columns] != 0, axis=0))
+        # the root's rotation is stepped in world-axis increments (exp(delta) R), not in its Euler
+        # angles: facing sideways puts CMU's XYZ root at gimbal lock
+        order = self.skeleton.root_rotation_order
+        self._root_order = order
+        self._root_rotation_params = [int(np.flatnonzero(self.A[self.skeleton.channels.index((0, "r" + a.lower()))])[0])
+                                      for a in order]
         self.floor: tuple[np.ndarray, float] | None = None
         self.contacts: dict[int, np.ndarray] = {}  # keypoint -> anchor (3,), camera-aligned world
         self.reset()
@@ -221,8 +255,17 @@ class MonocularFitter:
             x, err = self._search(kp, sigma)
         else:
             prediction = self._prediction()
-            kp, swapped = self._unswap(kp, prediction, sigma)
+            if s.repair_swaps:
+                kp, swapped = self._unswap(kp, prediction, sigma)
             x, err = self._solve(prediction, kp, sigma, prediction, s.iterations, contacts, checked=False)
+            if s.restart_iterations:
+                # a second start from the neutral pose at the tracked root, kept when it explains
+                # the frame better under the prior: tracking alone drifts into depth-flipped limbs
+                start = self._neutral_params.copy()
+                start[self._root_params] = x[self._root_params]
+                x2, err2 = self._solve(start, kp, sigma, None, s.restart_iterations, contacts)
+                if self._cost(x2, kp, sigma, contacts) < self._cost(x, kp, sigma, contacts):
+                    x, err = x2, err2
             if err > s.lost_error:
                 x2, err2 = self._search(kp, sigma)
                 if err2 < err:
@@ -250,7 +293,9 @@ class MonocularFitter:
     def _prediction(self) -> np.ndarray:
         assert self._x is not None
         previous = self._x_previous if self._x_previous is not None else self._x
-        return self._x + 0.5 * (self._x - previous)
+        predicted = self._x + 0.5 * (self._x - previous)
+        predicted[self._root_rotation_params] = self._x[self._root_rotation_params]
+        return predicted
 
     def _predicted_dofs(self) -> np.ndarray:
         if self._x is None:
@@ -281,8 +326,7 @@ class MonocularFitter:
         best = (None, np.inf)
         headings = np.linspace(0.0, 2 * np.pi, s.search_headings, endpoint=False)
         for heading in headings:
-            x0 = np.zeros(self.n_params)
-            dofs = np.zeros(self.skeleton.n_dofs)
+            dofs = self._neutral.copy()
             dofs[self.translation_columns] = start - self.skeleton.root_position
             if self.heading_column is not None:
                 dofs[self.heading_column] = heading
@@ -354,7 +398,9 @@ class MonocularFitter:
         linear_prior = None
         if not checked and self.prior is not None and s.pose_weight > 0:
             r0, j0 = self._prior_rows(self.A @ x0, True)
-            linear_prior = (r0, j0 @ self.A, x0)
+            j0 = j0 @ self.A
+            j0[:, self._root_rotation_params] = 0.0
+            linear_prior = (r0, j0, x0)
         damping = 1e-3 if checked else 1e-4
         robust_error = float("inf")
         for _ in range(iterations):
@@ -369,9 +415,9 @@ class MonocularFitter:
             if largest > MAX_STEP:
                 step *= MAX_STEP / largest
             if not checked:
-                x = x + step
+                x = self._step(x, step)
                 continue
-            x_new = x + step
+            x_new = self._step(x, step)
             r_new = self._residuals(x_new, kp, weights, sigma, prediction, contacts, robust, jacobian=False)[0]
             c_new = float(r_new @ r_new)
             if c_new <= c:
@@ -382,6 +428,36 @@ class MonocularFitter:
                 break
         err = self._reprojection_error(x, kp, sigma)
         return x, err
+
+    def _root_matrix(self, x: np.ndarray) -> np.ndarray:
+        """The root's world rotation ``R_0 = C_0 M_0 C_0^T`` for parameters ``x``."""
+        from videomocap.rotations import euler_to_matrix
+
+        c = self.skeleton.axes[0]
+        return c @ euler_to_matrix(x[self._root_rotation_params], self._root_order) @ c.T
+
+    def _with_root_matrix(self, x: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        from videomocap.rotations import matrix_to_euler
+
+        c = self.skeleton.axes[0]
+        out = x.copy()
+        out[self._root_rotation_params] = matrix_to_euler(c.T @ rotation @ c, self._root_order)
+        return out
+
+    def _step(self, x: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """``x`` moved by ``step``: plain addition, except the root rotation: ``exp(delta) R``."""
+        from videomocap.rotations import axis_angle_to_matrix
+
+        delta = step[self._root_rotation_params]
+        out = x + step
+        out[self._root_rotation_params] = x[self._root_rotation_params]
+        return self._with_root_matrix(out, axis_angle_to_matrix(delta) @ self._root_matrix(x))
+
+    def _cost(self, x: np.ndarray, kp: np.ndarray, sigma: float, contacts) -> float:
+        """The frame's objective without the temporal term (to compare two solutions)."""
+        r = self._residuals(x, kp, kp[:, 2], sigma, None, self.contacts if contacts is None else contacts,
+                            self.settings.robust, jacobian=False)[0]
+        return float(r @ r)
 
     def _reprojection_error(self, x: np.ndarray, kp: np.ndarray, sigma: float) -> float:
         """Median reprojection error of the seen keypoints, in units of the noise scale."""
@@ -396,6 +472,11 @@ class MonocularFitter:
         s = self.settings
         dofs = self.A @ x
         world, jac = self.kinematics.evaluate(dofs, jacobian=jacobian)
+        if jacobian:
+            jac = jac @ self.A  # (K + 2, 3, n) w.r.t. the parameters
+            lever = world - world[_K]
+            for axis, column in enumerate(self._root_rotation_params):
+                jac[:, :, column] = np.cross(np.eye(3)[axis], lever)
         uv, duv = self._project(world[:_K], None if jac is None else jac[:_K])
         seen = weights > 0
         e = (uv - kp[:, :2]) / sigma  # (K, 2) in noise units
@@ -404,7 +485,7 @@ class MonocularFitter:
         robust = 1.0 / np.sqrt(1.0 + (norm / robust_scale) ** 2)
         w = np.sqrt(weights) * robust
         rows = [(e * w[:, None])[seen].ravel()]
-        jrows = [((duv / sigma) * w[:, None, None])[seen].reshape(-1, dofs.size) @ self.A] if jacobian else []
+        jrows = [((duv / sigma) * w[:, None, None])[seen].reshape(-1, self.n_params)] if jacobian else []
         robust_error = float(np.median(norm[seen])) if seen.any() else float("inf")
         if linear_prior is not None:
             r0, j0, x0 = linear_prior
@@ -414,9 +495,16 @@ class MonocularFitter:
             r, jr = self._prior_rows(dofs, jacobian)
             rows.append(r)
             if jacobian:
-                jrows.append(jr @ self.A)
+                jr = jr @ self.A
+                jr[:, self._root_rotation_params] = 0.0  # the pose prior leaves the root's rotation free
+                jrows.append(jr)
         if prediction is not None:
-            rows.append((x - prediction) / self._temporal_std)
+            from videomocap.rotations import matrix_to_axis_angle
+
+            difference = x - prediction
+            turn = self._root_matrix(x) @ self._root_matrix(prediction).T
+            difference[self._root_rotation_params] = matrix_to_axis_angle(turn)
+            rows.append(difference / self._temporal_std)
             if jacobian:
                 jrows.append(np.diag(1.0 / self._temporal_std))
         # people stand upright more often than not: a weak pull of the torso axis (pelvis to
@@ -425,7 +513,7 @@ class MonocularFitter:
             axis = world[top] - world[bottom]
             rows.append(axis[[0, 2]] / (length * s.upright_std))
             if jacobian:
-                jrows.append((jac[top] - jac[bottom])[[0, 2]] @ self.A / (length * s.upright_std))
+                jrows.append((jac[top] - jac[bottom])[[0, 2]] / (length * s.upright_std))
         # a weak pull of the joint angles towards the rest pose keeps unobserved angles finite
         rows.append(x[self._joint_params] / s.rest_std)
         if jacobian:
@@ -446,11 +534,11 @@ class MonocularFitter:
                 if anchor is not None:
                     rows.append((world[k] - anchor) / s.contact_std)
                     if jacobian:
-                        jrows.append(jac[k] @ self.A / s.contact_std)
+                        jrows.append(jac[k] / s.contact_std)
                 elif height < 0.0:  # never below the floor
                     rows.append(np.array([height / s.contact_std]))
                     if jacobian:
-                        jrows.append((normal @ jac[k])[None] @ self.A / s.contact_std)
+                        jrows.append((normal @ jac[k])[None] / s.contact_std)
         residual = np.concatenate(rows)
         if not jacobian:
             return residual, None, robust_error
@@ -526,12 +614,14 @@ def _foot_world(results: list[FrameFit]) -> np.ndarray:
 
 def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float], fps: float, *,
              skeleton: Skeleton | None = None, height_m: float = 1.70, prior=None, use_prior: bool = True,
-             estimate_bones: bool = True, contacts: bool = True, smooth: bool = True,
+             estimate_bones: bool = False, contacts: bool = True, smooth: bool = True,
              settings: FitSettings | None = None, progress=None) -> ClipFit:
     """Offline fit of a whole clip of keypoints ``(T, K, 3)`` (pixels + confidence).
 
     1. per-frame fit on ``skeleton`` (default: the CMU template at ``height_m``);
-    2. (``estimate_bones``) the performer's bone lengths from the clip, then refit;
+    2. (``estimate_bones``) the performer's proportions from the clip (``bones.estimate_lengths``),
+       then refit; off by default: on held-out renders it raised PA-MPJPE (33.7 -> 56.8 mm on
+       03_01), the template scaled to ``height_m`` fits better;
     3. (``contacts``) the floor from the feet, standing feet anchored, refit;
     4. (``use_prior`` and ``smooth``) the prior's offline denoiser over the clip.
 

@@ -1,0 +1,171 @@
+"""``videomocap capture`` end to end on the bundled sample (``videomocap/data/sample.mp4``, a
+``videomocap synth`` render of the bundled CMU walk, with its keypoints
+``sample.keypoints.json``): AMC/ASF/joints/keypoints/overlay written, the AMC read back by the
+project's parser and by an independent reader written from the spec, live mode, Ctrl-C, the
+routing of depth inputs and the no-webcam message.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import require_data
+from independent import fk_spec, parse_amc_amcparser_style, parse_asf_amcparser_style
+
+from videomocap.body import KEYPOINT_NAMES
+from videomocap.capture import capture, is_depth_input, read_keypoints, resolve_intrinsics, write_keypoints
+from videomocap.cli import main
+from videomocap.skeleton import forward_kinematics, load_amc, load_asf
+from videomocap.viewer.joints_json import read_joints_json
+
+DATA = Path(__file__).resolve().parents[1] / "videomocap" / "data"
+SAMPLE = DATA / "sample.mp4"
+KEYPOINTS = DATA / "sample.keypoints.json"
+FRAMES = 16
+
+
+@pytest.fixture(scope="module")
+def offline(tmp_path_factory):
+    require_data("body")
+    out = tmp_path_factory.mktemp("capture")
+    code = main(["capture", str(SAMPLE), "-o", str(out / "walk.amc"), "--keypoints-in", str(KEYPOINTS),
+                 "--joints", str(out / "walk.joints.json"), "--keypoints", str(out / "walk.keypoints.json"),
+                 "--overlay", str(out / "walk.overlay.mp4"), "--max-frames", str(FRAMES)])
+    assert code == 0
+    return out
+
+
+def test_capture_writes_amc_asf_joints_keypoints_and_overlay(offline):
+    for name in ("walk.amc", "walk.asf", "walk.joints.json", "walk.keypoints.json", "walk.overlay.mp4"):
+        assert (offline / name).stat().st_size > 0, name
+    skeleton = load_asf(offline / "walk.asf")
+    motion = load_amc(offline / "walk.amc", skeleton, fps=30.0)
+    assert motion.n_frames == FRAMES
+    positions = motion.positions()
+    # CMU world: Y up, the floor at y = 0 -- the feet touch it, the head is ~1.6 m up
+    feet = [skeleton.index(n) for n in ("lfoot", "rfoot", "ltoes", "rtoes")]
+    assert abs(positions[:, feet, 1].min()) < 0.08
+    assert 1.3 < positions[:, skeleton.index("head"), 1].mean() < 1.9
+    # the overlay: one H.264 frame per input frame, the input's size
+    video = cv2.VideoCapture(str(offline / "walk.overlay.mp4"))
+    count = 0
+    while video.read()[0]:
+        count += 1
+    assert count == FRAMES
+    assert (video.get(cv2.CAP_PROP_FRAME_WIDTH), video.get(cv2.CAP_PROP_FRAME_HEIGHT)) == (640, 480)
+
+
+def test_amc_reads_back_in_an_independent_spec_reader(offline):
+    skeleton = load_asf(offline / "walk.asf")
+    motion = load_amc(offline / "walk.amc", skeleton, fps=30.0)
+    asf = parse_asf_amcparser_style(offline / "walk.asf")
+    frames = parse_amc_amcparser_style(offline / "walk.amc")
+    assert len(frames) == FRAMES
+    ours = forward_kinematics(skeleton, motion.dofs, file_units=True)
+    for t in (0, FRAMES // 2, FRAMES - 1):
+        theirs = fk_spec(asf, frames[t])
+        for name, point in theirs.items():
+            np.testing.assert_allclose(ours[t, skeleton.index(name)], point, atol=1e-6)
+
+
+def test_joints_json_is_camera_frame_bone_ends_of_the_asf(offline):
+    skeleton = load_asf(offline / "walk.asf")
+    track = read_joints_json(offline / "walk.joints.json")
+    assert track.joint_names == skeleton.names and len(track.positions) == FRAMES
+    assert track.parents == tuple(int(p) for p in skeleton.parents)
+    # bone end points: each joint is its ASF length away from its parent (metres)
+    for j in range(1, skeleton.n_joints):
+        distance = np.linalg.norm(track.positions[:, j] - track.positions[:, skeleton.parents[j]], axis=-1)
+        np.testing.assert_allclose(distance, skeleton.lengths[j], atol=1e-6)
+    # camera frame (OpenCV): in front of the camera, head above (smaller y than) the feet
+    assert np.all(track.positions[..., 2] > 1.0)
+    assert np.all(track.positions[:, skeleton.index("head"), 1] < track.positions[:, skeleton.index("lfoot"), 1])
+    # and its projection lands on the input's keypoints (the fitted skeleton is on the person)
+    keypoints = read_keypoints(KEYPOINTS)
+    fx, fy, cx, cy = resolve_intrinsics((640, 480))
+    wrist = track.positions[:, skeleton.index("lwrist")]
+    pixels = np.c_[fx * wrist[:, 0] / wrist[:, 2] + cx, fy * wrist[:, 1] / wrist[:, 2] + cy]
+    seen = np.array([keypoints[t][KEYPOINT_NAMES.index("left_wrist")] for t in range(FRAMES)])
+    ok = seen[:, 2] > 0
+    assert np.median(np.linalg.norm(pixels[ok] - seen[ok, :2], axis=1)) < 15.0
+
+
+def test_keypoints_json_round_trip(offline, tmp_path):
+    first = read_keypoints(offline / "walk.keypoints.json")
+    given = read_keypoints(KEYPOINTS)
+    assert sorted(first) == list(range(FRAMES))
+    np.testing.assert_allclose(first[5], given[5], atol=0.01)
+    rng = np.random.default_rng(0)
+    points = rng.uniform(0, 600, (3, len(KEYPOINT_NAMES), 3))
+    write_keypoints(tmp_path / "k.json", [4, 5, 6], [0.1, 0.2, 0.3], points, 10.0, (640, 480))
+    back = read_keypoints(tmp_path / "k.json")
+    np.testing.assert_allclose(back[6], points[2], atol=0.01)
+    assert json.loads((tmp_path / "k.json").read_text())["keypoint_names"] == list(KEYPOINT_NAMES)
+
+
+def test_live_capture_streams_every_frame(tmp_path):
+    require_data("body")
+    summary = capture(SAMPLE, tmp_path / "live.amc", keypoints_in=KEYPOINTS, live=True, max_frames=FRAMES,
+                      joints=tmp_path / "live.json", progress=False)
+    assert summary.live and summary.frames == FRAMES and summary.fitted == FRAMES
+    skeleton = load_asf(tmp_path / "live.asf")
+    motion = load_amc(tmp_path / "live.amc", skeleton, fps=30.0)
+    assert motion.n_frames == FRAMES
+    assert len(parse_amc_amcparser_style(tmp_path / "live.amc")) == FRAMES
+    assert len(read_joints_json(tmp_path / "live.json").positions) == FRAMES
+
+
+@pytest.mark.parametrize("live", [False, True])
+def test_ctrl_c_keeps_what_was_captured(tmp_path, live):
+    require_data("body")
+    keypoints = read_keypoints(KEYPOINTS)
+    calls = []
+
+    def detector(image):  # the keypoint model's place; the user presses Ctrl-C at frame 10
+        calls.append(image.shape)
+        if len(calls) > 10:
+            raise KeyboardInterrupt
+        return keypoints[len(calls) - 1]
+
+    summary = capture(SAMPLE, tmp_path / "cut.amc", detector=detector, live=live, progress=False)
+    assert summary.interrupted and summary.frames == 10
+    assert calls[0] == (480, 640, 3)
+    motion = load_amc(tmp_path / "cut.amc", load_asf(tmp_path / "cut.asf"), fps=30.0)
+    assert motion.n_frames == 10
+
+
+def test_depth_inputs_are_routed_to_the_depth_pipeline(tmp_path):
+    assert is_depth_input("take.oni") and is_depth_input("openni2:") and is_depth_input("openni2:1d27/0601@2/5")
+    assert not is_depth_input(SAMPLE) and not is_depth_input(None)
+    depth = require_data("real", "depth")
+    folders = sorted(p for p in depth.iterdir() if p.is_dir())
+    assert is_depth_input(folders[0])
+
+
+def test_no_input_and_no_webcam_says_so(tmp_path, capsys):
+    code = main(["capture", "-o", str(tmp_path / "x.amc"), "--keypoints-in", str(KEYPOINTS)])
+    err = capsys.readouterr().err
+    if code == 0:  # a machine with a webcam
+        return
+    assert code == 1
+    assert "no webcam" in err
+    assert not (tmp_path / "x.amc").exists()
+
+
+def test_usage_errors_exit_2(tmp_path):
+    assert main(["capture", str(SAMPLE), "-o", str(tmp_path / "x.bvh")]) == 2
+    assert main(["capture", str(SAMPLE), "-o", str(tmp_path / "x.amc"), "--height-m", "7"]) == 2
+    assert main(["capture", str(SAMPLE), "-o", str(tmp_path / "x.amc"), "--fov-deg", "0"]) == 2
+
+
+def test_intrinsics_from_fov_and_file(tmp_path):
+    fx, fy, cx, cy = resolve_intrinsics((640, 480), fov_deg=90.0)
+    assert fx == pytest.approx(320.0) and (cx, cy) == (319.5, 239.5)
+    (tmp_path / "cam.json").write_text(json.dumps({"width": 320, "height": 240, "fx": 300.0, "fy": 301.0,
+                                                   "cx": 159.5, "cy": 119.5}))
+    fx, fy, cx, cy = resolve_intrinsics((640, 480), intrinsics=tmp_path / "cam.json")
+    assert (fx, fy, cx, cy) == pytest.approx((600.0, 602.0, 319.5, 239.5))
