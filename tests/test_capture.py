@@ -104,7 +104,7 @@ def test_keypoints_json_round_trip(offline, tmp_path):
     write_keypoints(tmp_path / "k.json", [4, 5, 6], [0.1, 0.2, 0.3], points, 10.0, (640, 480))
     back = read_keypoints(tmp_path / "k.json")
     np.testing.assert_allclose(back[6], points[2], atol=0.01)
-    assert json.loads((tmp_path / "k.json").read_text())["keypoint_names"] == list(KEYPOINT_NAMES)
+    assert json.loads((tmp_path / "k.json").read_text())["joint_names"] == list(KEYPOINT_NAMES)
 
 
 def test_live_capture_streams_every_frame(tmp_path):

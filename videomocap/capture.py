@@ -91,9 +91,9 @@ def read_keypoints(path: str | Path) -> dict[int, np.ndarray]:
         if isinstance(error, FileNotFoundError):
             raise
         raise FormatError(path, getattr(error, "lineno", None), f"not a keypoints JSON file: {error}") from None
-    if not isinstance(data, dict) or "keypoint_names" not in data:
-        raise FormatError(path, None, 'expected an object with "keypoint_names" and "frames" (or COCO "annotations")')
-    names = list(data["keypoint_names"])
+    if not isinstance(data, dict) or not ("joint_names" in data or "keypoint_names" in data):
+        raise FormatError(path, None, 'expected an object with "joint_names" and "frames" (or COCO "annotations")')
+    names = list(data.get("joint_names", data.get("keypoint_names")))
     order = [names.index(n) if n in names else -1 for n in KEYPOINT_NAMES]
     out: dict[int, np.ndarray] = {}
 
@@ -126,11 +126,13 @@ def read_keypoints(path: str | Path) -> dict[int, np.ndarray]:
 
 def write_keypoints(path: str | Path, indices, timestamps, keypoints: np.ndarray, fps: float,
                     size: tuple[int, int]) -> None:
-    """Write keypoints ``(T, 24, 3)`` as JSON, atomically (the format ``read_keypoints`` reads)."""
-    frames = [{"index": int(i), "timestamp": round(float(t), 6),
-               "keypoints": [[round(float(x), 2), round(float(y), 2), round(float(c), 3)] for x, y, c in kp]}
+    """Write keypoints ``(T, 24, 3)`` as JSON, atomically, in the layout ``videomocap detect``
+    writes (``{"joint_names", "frames": [{"index", "image", "keypoints"}]}``) plus each frame's
+    ``timestamp`` and the clip's ``fps``, ``width``, ``height``."""
+    frames = [{"index": int(i), "image": None, "timestamp": round(float(t), 6),
+               "keypoints": [[round(float(x), 2), round(float(y), 2), round(float(c), 4)] for x, y, c in kp]}
               for i, t, kp in zip(indices, timestamps, keypoints, strict=True)]
-    _write_json(path, {"keypoint_names": list(KEYPOINT_NAMES), "fps": float(fps), "width": int(size[0]),
+    _write_json(path, {"joint_names": list(KEYPOINT_NAMES), "fps": float(fps), "width": int(size[0]),
                        "height": int(size[1]), "frames": frames})
 
 
@@ -154,7 +156,11 @@ def make_detector():
     except ImportError:
         raise SourceError("no keypoint model: videomocap.detection is not available; give keypoints with "
                           "--keypoints-in FILE") from None
-    model = detection.KeypointDetector()
+    try:
+        model = detection.KeypointDetector()
+    except (OSError, ValueError) as error:
+        raise SourceError(f"the keypoint model cannot be loaded ({error}); give keypoints with --keypoints-in FILE"
+                          ) from None
     for name in ("track", "detect", "__call__"):
         if hasattr(model, name):
             method = getattr(model, name)
