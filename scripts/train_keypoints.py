@@ -1,0 +1,204 @@
+"""Train the keypoint network (ShuffleNetV2 + SimCC, ``videomocap.keypoint_model``) on CPU.
+
+``python scripts/train_keypoints.py --out build/kp_train --minutes 70`` trains on the real
+annotated photographs of ``real_train`` (train splits; mapped by name, Buffy with a left/right
+symmetric loss) mixed with pre-rendered synthetic crops (``scripts/render_keypoint_shard.py``
+shards under ``build/kp_synth/train``, re-read as they grow), with strong augmentation
+(``keypoint_model.data.augment``). The learning rate follows a warm-up then a cosine over the
+training-time budget ``--minutes`` (2 shared cores run at very different speeds from hour to
+hour, so the budget is wall time, not steps; the log records the steps reached). Every
+``--eval-minutes`` it evaluates PCK@0.2 (torso, 12 limb joints) on the LSP ``val`` split and on
+the synthetic ``val`` shard (CMU val subjects), writes ``last.pt`` and keeps ``best.pt`` by LSP
+val PCK (never ``real/``). ``--resume`` (default on) continues from ``OUT/last.pt``. Samples are
+drawn deterministically from ``--seed`` and the sample index; log: ``OUT/log.jsonl``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from videomocap.body import data_root
+from videomocap.detection import decode_simcc
+from videomocap.keypoint_model import data
+from videomocap.keypoint_model.network import KeypointNet, simcc_loss, simcc_targets
+from videomocap.keypoint_model.pck import pck
+
+
+class Mixture(torch.utils.data.Dataset):
+    """Sample ``i`` -> one augmented crop, drawn from real (p = ``real_ratio``) or synthetic
+    persons by a generator seeded with ``(seed, i)``: deterministic, resumable."""
+
+    def __init__(self, real, synth, backgrounds, size, seed, real_ratio, length=10**9):
+        self.real, self.synth, self.backgrounds = real, synth, backgrounds
+        self.size, self.seed, self.real_ratio, self.length = size, seed, real_ratio, length
+
+    def __len__(self):
+        return self.length
+
+    def __getitem__(self, i):
+        rng = np.random.default_rng([self.seed, i])
+        pool = self.real if (not self.synth or rng.uniform() < self.real_ratio) else self.synth
+        person = pool[int(rng.integers(len(pool)))]
+        crop, kp = data.augment(person, rng, self.size, self.backgrounds)
+        return (torch.from_numpy(np.ascontiguousarray(crop)).permute(2, 0, 1).float(), torch.from_numpy(kp),
+                torch.tensor(person.symmetric))
+
+
+class Window(torch.utils.data.Sampler):
+    def __init__(self, start, stop):
+        self.start, self.stop = start, stop
+
+    def __iter__(self):
+        return iter(range(self.start, self.stop))
+
+    def __len__(self):
+        return self.stop - self.start
+
+
+def batch_loss(model, images, keypoints, symmetric, sigma):
+    logits_x, logits_y = model(images)
+    tx, ty = simcc_targets(keypoints[..., :2], model.width, model.height, model.split, sigma)
+    mask = (keypoints[..., 2] > 0).float()
+    per_kp = simcc_loss(logits_x, logits_y, tx, ty) * mask  # (B, K)
+    loss = per_kp.sum(1)
+    if symmetric.any():  # image-side left/right: the better of the two assignments
+        flip = torch.from_numpy(data.FLIP)
+        swapped = (simcc_loss(logits_x, logits_y, tx[:, flip], ty[:, flip]) * mask[:, flip]).sum(1)
+        loss = torch.where(symmetric, torch.minimum(loss, swapped), loss)
+    return loss.sum() / mask.sum().clamp_min(1.0)
+
+
+@torch.no_grad()
+def predict(model, crops: np.ndarray, batch: int = 64) -> np.ndarray:
+    """``(N, H, W, 3) uint8`` crops -> ``(N, 24, 3)`` input pixels + confidence."""
+    model.eval()
+    out = []
+    for i in range(0, len(crops), batch):
+        x = torch.from_numpy(crops[i:i + batch]).permute(0, 3, 1, 2).float()
+        lx, ly = model(x)
+        out += [decode_simcc(a.numpy(), b.numpy(), model.split) for a, b in zip(lx, ly, strict=True)]
+    model.train()
+    return np.stack(out)
+
+
+def eval_set(people, size):
+    crops, kps = zip(*[data.augment(p, None, size, [], train=False) for p in people], strict=True)
+    return np.stack(crops), np.stack(kps)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", default="build/kp_train")
+    parser.add_argument("--synth", default="build/kp_synth/train")
+    parser.add_argument("--synth-val", default="build/kp_synth/val")
+    parser.add_argument("--minutes", type=float, default=70.0, help="training-time budget (lr schedule)")
+    parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--weight-decay", type=float, default=0.05)
+    parser.add_argument("--real-ratio", type=float, default=0.6)
+    parser.add_argument("--height", type=int, default=192)
+    parser.add_argument("--width", type=int, default=144)
+    parser.add_argument("--widths", default="24,48,96,192")
+    parser.add_argument("--hidden", type=int, default=192)
+    parser.add_argument("--sigma", type=float, default=4.0, help="label sigma in bins")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--eval-minutes", type=float, default=5.0)
+    parser.add_argument("--no-resume", action="store_true")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = open(out / "log.jsonl", "a")
+
+    def emit(record):
+        record["time"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        log.write(json.dumps(record) + "\n")
+        log.flush()
+        print(json.dumps(record), flush=True)
+
+    root = data_root()
+    size = (args.height, args.width)
+    real = data.load_real_train(root / "real_train", "train")
+    backgrounds = data.load_backgrounds(root / "backgrounds", seed=args.seed)
+    lsp_val = eval_set(data.load_coco_people(root / "real_train/lsp/annotations.json", data.NAME_MAPS["lsp"], "val",
+                                             "lsp"), size)
+    synth_val = None
+    if Path(args.synth_val, "labels.npz").exists():
+        synth_val = eval_set(data.load_synth_shard(args.synth_val)[:300], size)
+    model = KeypointNet(height=args.height, width=args.width, widths=tuple(int(w) for w in args.widths.split(",")),
+                        hidden=args.hidden)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    step, elapsed, best = 0, 0.0, -1.0
+    if not args.no_resume and (out / "last.pt").exists():
+        state = torch.load(out / "last.pt", weights_only=True)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        step, elapsed, best = int(state["step"]), float(state["elapsed"]), float(state["best"])
+        emit({"event": "resume", "step": step, "elapsed_s": elapsed, "best": best})
+    config = {k: v for k, v in vars(args).items()}
+    emit({"event": "start", "args": config, "n_real": len(real), "argv": sys.argv, "pid": os.getpid()})
+    budget = args.minutes * 60.0
+    sigma = (args.sigma, args.sigma)
+    while elapsed < budget:
+        synth = data.load_synth_shard(args.synth) if Path(args.synth, "labels.npz").exists() else []
+        dataset = Mixture(real, synth, backgrounds, size, args.seed, args.real_ratio)
+        segment_end = elapsed + args.eval_minutes * 60.0
+        window = Window(step * args.batch, (step + 100000) * args.batch)
+        loader = torch.utils.data.DataLoader(dataset, batch_size=args.batch, sampler=window,
+                                             num_workers=args.workers, persistent_workers=False, prefetch_factor=4)
+        losses, seen, t_segment = [], 0, time.time()
+        for images, keypoints, symmetric in loader:
+            t0 = time.time()
+            progress = min(elapsed / budget, 1.0)
+            warm = min(1.0, (step + 1) / 100)
+            lr = args.lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress)))
+            for g in opt.param_groups:
+                g["lr"] = lr
+            loss = batch_loss(model, images, keypoints, symmetric, sigma)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            losses.append(float(loss.detach()))
+            seen += len(images)
+            elapsed += time.time() - t0
+            if step % 50 == 0:
+                emit({"step": step, "loss": float(np.mean(losses[-50:])), "lr": lr, "elapsed_s": round(elapsed),
+                      "img_per_s": round(seen / (time.time() - t_segment), 1), "n_synth": len(synth)})
+            if elapsed >= segment_end or elapsed >= budget:
+                break
+        del loader
+        record = {"event": "eval", "step": step, "elapsed_s": round(elapsed)}
+        lsp = pck(predict(model, lsp_val[0]), lsp_val[1])
+        record["lsp_val_pck"] = lsp["mean"]
+        if synth_val is not None:
+            record["synth_val_pck"] = pck(predict(model, synth_val[0]), synth_val[1])["mean"]
+        state = {"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "elapsed": elapsed,
+                 "best": max(best, lsp["mean"]), "config": config, "lsp_val": lsp, "record": record}
+        torch.save(state, out / "last.tmp.pt")
+        os.replace(out / "last.tmp.pt", out / "last.pt")
+        if lsp["mean"] > best:
+            best = lsp["mean"]
+            torch.save({"model": model.state_dict(), "step": step, "config": config, "record": record},
+                       out / "best.tmp.pt")
+            os.replace(out / "best.tmp.pt", out / "best.pt")
+            record["best"] = True
+        emit(record)
+    emit({"event": "done", "step": step, "elapsed_s": round(elapsed), "best_lsp_val_pck": best})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,243 @@
+"""videomocap.detection: the shipped ONNX model and its sidecar, SimCC decoding, crop geometry,
+detection on real photographs, tracking with re-detection, and the ``detect`` CLI."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from videomocap import detection
+from videomocap.body import KEYPOINT_NAMES
+from videomocap.cli import main
+
+MODEL = detection.MODEL_PATH
+LIMBS = [KEYPOINT_NAMES.index(n) for n in KEYPOINT_NAMES[5:17]]
+
+
+@pytest.fixture(scope="module")
+def detector():
+    if not MODEL.exists():
+        pytest.fail(f"{MODEL} is not shipped")
+    return detection.KeypointDetector(threads=1)
+
+
+@pytest.fixture(scope="module")
+def lsp(data_dir):
+    """Five annotated real photographs (LSP test images of real/images_gt): (rgb, box, truth)."""
+    folder = data_dir / "real" / "images_gt"
+    doc = json.loads((folder / "annotations.json").read_text())
+    images = {im["id"]: im for im in doc["images"]}
+    out = []
+    for ann in doc["annotations"][:40:8]:
+        rgb = cv2.cvtColor(cv2.imread(str(folder / images[ann["image_id"]]["file_name"])), cv2.COLOR_BGR2RGB)
+        x, y, w, h = ann["bbox"]
+        truth = np.asarray(ann["keypoints"], float).reshape(-1, 3)
+        out.append((rgb, (x, y, x + w, y + h), truth, images[ann["image_id"]]))
+    return out
+
+
+# ------------------------------------------------------------------- shipped model and sidecar
+
+
+def test_shipped_onnx_matches_its_sidecar():
+    import onnxruntime as ort
+
+    sidecar = json.loads(MODEL.with_suffix(".json").read_text())
+    assert hashlib.sha256(MODEL.read_bytes()).hexdigest() == sidecar["sha256"]
+    assert sidecar["bytes"] == MODEL.stat().st_size < 20 * 2**20
+    assert sidecar["joint_names"] == list(KEYPOINT_NAMES)
+    session = ort.InferenceSession(str(MODEL), providers=["CPUExecutionProvider"])
+    (inp,) = session.get_inputs()
+    assert inp.name == sidecar["input"]["name"]
+    assert inp.shape == sidecar["input"]["shape"]
+    outputs = {o.name: o.shape for o in session.get_outputs()}
+    assert outputs == sidecar["outputs"]
+    # bins = input pixels x split ratio, as the decoding says
+    split = sidecar["decoding"]["split_ratio"]
+    assert outputs["simcc_x"][2] == sidecar["input"]["width"] * split
+    assert outputs["simcc_y"][2] == sidecar["input"]["height"] * split
+    x = np.zeros(inp.shape, np.float32)
+    lx, ly = session.run(None, {inp.name: x})
+    assert np.isfinite(lx).all() and np.isfinite(ly).all()
+    assert "research" in json.dumps(sidecar["training"]).lower()
+
+
+# ------------------------------------------------------------------------------ decoding
+
+
+@pytest.mark.parametrize("centre", [(100.3, 51.77), (7.49, 150.02), (120.0, 0.6)])
+def test_decode_recovers_a_gaussian_peak_sub_pixel(centre):
+    split = 2.0
+    bins_x, bins_y = np.arange(256), np.arange(320)
+    # logits of a Gaussian over bins centred at input pixel ``centre`` (bin = pixel * split)
+    lx = -0.5 * ((bins_x - centre[0] * split) / 3.7) ** 2 + 5.0
+    ly = -0.5 * ((bins_y - centre[1] * split) / 4.4) ** 2 - 2.0
+    kp = detection.decode_simcc(np.stack([lx, lx]), np.stack([ly, ly]), split)
+    assert kp.shape == (2, 3)
+    np.testing.assert_allclose(kp[:, 0], centre[0], atol=1e-6)
+    np.testing.assert_allclose(kp[:, 1], centre[1], atol=1e-6)
+    assert (kp[:, 2] > 0.9).all()
+
+
+def test_decode_confidence_is_low_for_a_flat_distribution():
+    rng = np.random.default_rng(0)
+    kp = detection.decode_simcc(rng.normal(0, 0.01, (3, 256)), rng.normal(0, 0.01, (3, 320)), 2.0)
+    assert (kp[:, 2] < 0.1).all()  # 17 of 256 / 320 bins near the peak: mass ~0.06
+
+
+# ------------------------------------------------------------------------------ geometry
+
+
+def test_roi_affine_maps_the_region_edges_onto_the_input_edges():
+    centre, size = np.array([60.0, 120.0]), np.array([150.0, 187.5])
+    m = detection.roi_affine(centre, size, (160, 128))
+    # pixel (0, 0) is the centre of the top-left pixel: the input spans -0.5 .. W - 0.5
+    corners = np.array([[60 - 75, 120 - 93.75, 1.0], [60 + 75, 120 + 93.75, 1.0], [60, 120, 1.0]])
+    np.testing.assert_allclose(corners @ m.T, [[-0.5, -0.5], [127.5, 159.5], [63.5, 79.5]], atol=1e-9)
+    inv = detection.invert_affine(m)
+    pts = np.random.default_rng(1).uniform(0, 200, (10, 2))
+    back = (pts @ m[:, :2].T + m[:, 2]) @ inv[:, :2].T + inv[:, 2]
+    np.testing.assert_allclose(back, pts, atol=1e-9)
+
+
+def test_roi_affine_rotation_agrees_with_opencv():
+    centre, size = np.array([80.0, 90.0]), np.array([128.0, 160.0])
+    m = detection.roi_affine(centre, size, (160, 128), rotation_deg=30.0)
+    ref = cv2.getRotationMatrix2D((80.0, 90.0), 30.0, 1.0)  # OpenCV: counter-clockwise, same centre
+    ref[:, 2] += np.array([63.5, 79.5]) - centre
+    np.testing.assert_allclose(m, ref, atol=1e-9)
+
+
+def test_roi_from_box_keeps_the_input_aspect():
+    centre, size = detection.roi_from_box((10, 20, 110, 220), aspect=0.8, scale=1.25)
+    np.testing.assert_allclose(centre, [60, 120])
+    np.testing.assert_allclose(size, [160 * 1.25, 200 * 1.25])
+
+
+# ------------------------------------------------------------------------- real photographs
+
+
+def _inside(points: np.ndarray, box, grow: float = 1.2) -> np.ndarray:
+    x0, y0, x1, y1 = box
+    cx, cy, w, h = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * grow, (y1 - y0) * grow
+    return (np.abs(points[:, 0] - cx) <= w / 2) & (np.abs(points[:, 1] - cy) <= h / 2)
+
+
+def test_detect_on_real_photos_finds_the_person(detector, lsp):
+    shares = []
+    for rgb, box, _truth, _image in lsp:
+        big = cv2.resize(rgb, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+        kp = detector.detect(big)
+        assert kp.shape == (len(KEYPOINT_NAMES), 3)
+        assert ((kp[:, 2] >= 0) & (kp[:, 2] <= 1)).all()
+        shares.append(_inside(kp[LIMBS, :2] / 2.0, box).mean())
+    # the limb points land on the annotated person, not elsewhere in the photo
+    assert np.mean(shares) >= 0.8, shares
+
+
+def test_detect_with_a_box_is_near_the_truth(detector, lsp):
+    errors = []
+    for rgb, box, truth, _image in lsp:
+        kp = detector.detect(rgb, roi=box)
+        scale = max(box[2] - box[0], box[3] - box[1])
+        # truth in LSP order: right_ankle..left_ankle, wrists..shoulders: compare shoulders/hips by name
+        pairs = {"right_hip": 2, "left_hip": 3, "right_shoulder": 8, "left_shoulder": 9}
+        for name, j in pairs.items():
+            errors.append(np.linalg.norm(kp[KEYPOINT_NAMES.index(name), :2] - truth[j, :2]) / scale)
+    assert np.median(errors) < 0.15, errors
+
+
+def test_input_must_be_rgb_uint8(detector):
+    with pytest.raises(ValueError, match="uint8"):
+        detector.detect(np.zeros((50, 50, 3), np.float32))
+
+
+def test_missing_model_is_named():
+    with pytest.raises(FileNotFoundError, match="nope.onnx"):
+        detection.KeypointDetector("nope.onnx")
+
+
+# ------------------------------------------------------------------------------ tracking
+
+
+def test_tracker_redetects_after_the_person_is_lost(detector, lsp):
+    rgb, box, _truth, _image = lsp[0]
+    person = cv2.resize(rgb, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+    box = tuple(2.0 * v for v in box)
+    h, w = person.shape[:2]
+    canvas = np.full((h + 40, 3 * w, 3), 128, np.uint8)
+
+    def frame(x: int) -> np.ndarray:
+        out = canvas.copy()
+        out[20:20 + h, x:x + w] = person
+        return out
+
+    tracker = detection.PersonTracker(detector)
+    kp = tracker.update(frame(0))
+    assert tracker.box is not None and tracker.redetections == 1
+    for _ in range(2):  # tracking: the region follows, no whole-frame search
+        kp = tracker.update(frame(0))
+    assert tracker.redetections == 1
+    shifted = (box[0] + 0, box[1] + 20, box[2] + 0, box[3] + 20)
+    assert _inside(kp[LIMBS, :2], shifted).mean() >= 0.75
+    blank = np.full_like(canvas, 128)
+    tracker.update(blank)  # the person is gone: low score, a search, no box to follow
+    assert tracker.redetections == 2 and tracker.box is None
+    kp = tracker.update(frame(2 * w))  # back, elsewhere: found again by the whole-frame search
+    assert tracker.redetections == 3
+    moved = (box[0] + 2 * w, box[1] + 20, box[2] + 2 * w, box[3] + 20)
+    assert _inside(kp[LIMBS, :2], moved).mean() >= 0.75
+
+
+# ------------------------------------------------------------------------------------- CLI
+
+
+def test_cli_detect_folder_writes_kp_json_and_overlay(tmp_path, lsp):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for i, (rgb, *_rest) in enumerate(lsp[:3]):
+        cv2.imwrite(str(folder / f"p{i}.jpg"), cv2.cvtColor(cv2.resize(rgb, None, fx=2, fy=2), cv2.COLOR_RGB2BGR))
+    out, overlay = tmp_path / "kp.json", tmp_path / "over.mp4"
+    assert main(["detect", str(folder), "-o", str(out), "--overlay", str(overlay), "--threads", "1"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["joint_names"] == list(KEYPOINT_NAMES)
+    assert [f["image"] for f in doc["frames"]] == ["p0.jpg", "p1.jpg", "p2.jpg"]
+    assert [f["index"] for f in doc["frames"]] == [0, 1, 2]
+    for f, (rgb, *_rest) in zip(doc["frames"], lsp, strict=False):
+        kp = np.asarray(f["keypoints"])
+        assert kp.shape == (len(KEYPOINT_NAMES), 3)
+        h, w = 2 * rgb.shape[0], 2 * rgb.shape[1]
+        assert (np.median(kp[LIMBS, 0]) < w) and (np.median(kp[LIMBS, 1]) < h)
+    cap = cv2.VideoCapture(str(overlay))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+
+
+def test_cli_detect_video(tmp_path, lsp):
+    rgb = cv2.resize(lsp[1][0], (256, 256))
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (256, 256))
+    for _ in range(4):
+        writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    writer.release()
+    out = tmp_path / "kp.json"
+    assert main(["detect", str(video), "-o", str(out), "--threads", "1"]) == 0
+    doc = json.loads(out.read_text())
+    assert [f["index"] for f in doc["frames"]] == [0, 1, 2, 3]
+    assert all(f["image"] is None for f in doc["frames"])
+    # the same picture four times: the tracked limbs stay put (within 5% of the frame)
+    limbs = np.stack([np.asarray(f["keypoints"])[LIMBS, :2] for f in doc["frames"]])
+    assert np.abs(limbs - limbs[0]).max(axis=(1, 2)).max() < 0.05 * 256
+
+
+def test_cli_detect_bad_overlay_is_a_usage_error(tmp_path, capsys):
+    assert main(["detect", str(tmp_path), "-o", str(tmp_path / "k.json"), "--overlay", "x.gif"]) == 2
+    assert "--overlay" in capsys.readouterr().err
+
+
+def test_cli_detect_missing_input(tmp_path, capsys):
+    assert main(["detect", str(tmp_path / "none.mp4"), "-o", str(tmp_path / "k.json")]) == 1
+    assert "none.mp4" in capsys.readouterr().err

@@ -1,0 +1,393 @@
+"""The keypoint model at run time (the only module importing onnxruntime).
+
+``KeypointDetector().detect(rgb, roi=None)`` returns the 24 ``KEYPOINT_NAMES`` of one person as
+``(24, 3)``: x, y in pixels of ``rgb`` and a confidence in [0, 1]. Without a ``roi`` it first
+runs a low-resolution pass over the whole image (letterboxed into the network input) to find
+the person, then the full-resolution pass on the region around what it found.
+``PersonTracker`` does what BlazePose does on video: the region of interest of frame t+1 is
+taken from the keypoints of frame t, and the person is found again from the whole frame when
+the confidence drops. ``detect_video(source)`` iterates ``(frame, keypoints)``.
+
+Geometry: a region of interest is ``(centre (2,), size (2,) = (w, h))`` in pixels of the image
+(pixel (0, 0) is the centre of the top-left pixel, DESIGN.md); ``roi_affine`` maps image pixels
+to network-input pixels. The network (``models/keypoints.onnx``, see its sidecar) is SimCC:
+per keypoint, a distribution over ``split`` bins per input pixel along x and along y;
+``decode_simcc`` takes the peak with a sub-bin parabola through the log-probabilities (exact for
+a Gaussian peak) and a confidence from the probability mass near the peak.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from videomocap.body import KEYPOINT_NAMES
+
+MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "keypoints.onnx"
+
+
+def roi_from_box(box: tuple[float, float, float, float], aspect: float, scale: float = 1.25
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """``(centre (2,), size (2,))`` of the box ``(x0, y0, x1, y1)`` pixels, grown to the input
+    aspect ``aspect = width / height`` and then by ``scale``."""
+    x0, y0, x1, y1 = box
+    w, h = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
+    w, h = max(w, h * aspect), max(h, w / aspect)
+    return np.array([(x0 + x1) / 2, (y0 + y1) / 2], float), np.array([w, h], float) * scale
+
+
+def roi_affine(centre: np.ndarray, size: np.ndarray, input_hw: tuple[int, int], rotation_deg: float = 0.0
+               ) -> np.ndarray:
+    """``(2, 3)`` affine map image pixels -> input pixels: the region ``size = (w, h)`` around
+    ``centre`` (rotated by ``rotation_deg``, counter-clockwise in the image) onto ``input_hw``
+    (the region's edges onto the input's pixel edges). Use with ``cv2.warpAffine``."""
+    height, width = input_hw
+    s = width / float(size[0])
+    a = math.radians(rotation_deg)
+    c, sn = math.cos(a) * s, math.sin(a) * s
+    rot = np.array([[c, sn], [-sn, c]])
+    offset = np.array([(width - 1) / 2, (height - 1) / 2]) - rot @ np.asarray(centre, float)
+    return np.concatenate([rot, offset[:, None]], axis=1)
+
+
+def invert_affine(matrix: np.ndarray) -> np.ndarray:
+    """The inverse of a ``(2, 3)`` affine map."""
+    a = np.linalg.inv(matrix[:, :2])
+    return np.concatenate([a, -a @ matrix[:, 2:]], axis=1)
+
+
+def _softmax(logits: np.ndarray) -> np.ndarray:
+    e = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return e / e.sum(axis=-1, keepdims=True)
+
+
+def _refine(prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Peak bin with sub-bin offset ``(K,)`` and the mass within 8 bins of it ``(K,)``."""
+    n = prob.shape[-1]
+    peak = prob.argmax(axis=-1)
+    rows = np.arange(prob.shape[0])
+    logp = np.log(np.maximum(prob, 1e-30))
+    left = logp[rows, np.clip(peak - 1, 0, n - 1)]
+    mid = logp[rows, peak]
+    right = logp[rows, np.clip(peak + 1, 0, n - 1)]
+    curvature = left - 2 * mid + right
+    inner = (peak > 0) & (peak < n - 1) & (curvature < 0)
+    offset = np.where(inner, 0.5 * (left - right) / np.where(inner, curvature, -1.0), 0.0)
+    cumulative = np.concatenate([np.zeros((prob.shape[0], 1)), np.cumsum(prob, axis=-1)], axis=1)
+    lo, hi = np.clip(peak - 8, 0, n), np.clip(peak + 9, 0, n)
+    mass = cumulative[rows, hi] - cumulative[rows, lo]
+    return peak + np.clip(offset, -0.5, 0.5), mass
+
+
+def decode_simcc(logits_x: np.ndarray, logits_y: np.ndarray, split: float) -> np.ndarray:
+    """SimCC logits ``(K, W*split)``, ``(K, H*split)`` -> ``(K, 3)``: x, y in input pixels
+    (bin ``b`` is input pixel ``b / split``) and confidence ``sqrt(mass_x * mass_y)``, the
+    probability within 8 bins of each peak."""
+    bx, mx = _refine(_softmax(np.asarray(logits_x, np.float64)))
+    by, my = _refine(_softmax(np.asarray(logits_y, np.float64)))
+    return np.stack([bx / split, by / split, np.sqrt(mx * my)], axis=1)
+
+
+# ----------------------------------------------------------------------------- the model
+
+
+def read_sidecar(model_path: str | Path) -> dict:
+    """The model's sidecar (``NAME.json`` beside ``NAME.onnx``) as a dict."""
+    path = Path(model_path).with_suffix(".json")
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: the keypoint model's sidecar is missing") from None
+
+
+# the limbs drawn on overlays (over KEYPOINT_NAMES)
+_DRAWN = [("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"), ("left_shoulder", "left_hip"),
+          ("right_shoulder", "right_hip"), ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
+          ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"), ("left_hip", "left_knee"),
+          ("left_knee", "left_ankle"), ("right_hip", "right_knee"), ("right_knee", "right_ankle"),
+          ("neck", "head_top"), ("left_ankle", "left_heel"), ("right_ankle", "right_heel"),
+          ("left_ankle", "left_big_toe"), ("right_ankle", "right_big_toe"), ("nose", "left_eye"),
+          ("nose", "right_eye"), ("left_eye", "left_ear"), ("right_eye", "right_ear")]
+LIMB_PAIRS = [(KEYPOINT_NAMES.index(a), KEYPOINT_NAMES.index(b)) for a, b in _DRAWN]
+# points that score a detection (torso, limbs, head): not the small face and foot points
+_SCORED = np.array([KEYPOINT_NAMES.index(n) for n in KEYPOINT_NAMES[5:17] + ("neck", "head_top", "nose")])
+
+
+def person_score(keypoints: np.ndarray) -> float:
+    """How sure a detection is that it found a person: the mean confidence of the limb, torso
+    and head points of ``keypoints (24, 3)``."""
+    return float(np.mean(keypoints[_SCORED, 2]))
+
+
+def box_from_keypoints(keypoints: np.ndarray, min_confidence: float = 0.2, margin: float = 0.1
+                       ) -> tuple[float, float, float, float] | None:
+    """``(x0, y0, x1, y1)``: the extent of the points with confidence >= ``min_confidence``
+    plus ``margin`` of its larger side (the training crops' box rule); None if under 3 points."""
+    good = keypoints[keypoints[:, 2] >= min_confidence, :2]
+    if len(good) < 3:
+        return None
+    (x0, y0), (x1, y1) = good.min(axis=0), good.max(axis=0)
+    pad = margin * max(x1 - x0, y1 - y0, 1.0)
+    return float(x0 - pad), float(y0 - pad), float(x1 + pad), float(y1 + pad)
+
+
+class KeypointDetector:
+    """The shipped keypoint network in onnxruntime.
+
+    ``KeypointDetector(model_path=None, threads=2)`` loads ``models/keypoints.onnx`` (or
+    ``model_path``) with its sidecar. ``detect(rgb, roi=None)`` -> ``(24, 3)``: x, y pixels of
+    ``rgb (H, W, 3) uint8`` and confidence in [0, 1], ``KEYPOINT_NAMES`` order; ``roi`` is a
+    person box ``(x0, y0, x1, y1)`` pixels (grown 1.25 x as in training), or None to search the
+    whole image. ``track(rgb)`` is the same for consecutive video frames (an internal
+    ``PersonTracker``). Raises ``FileNotFoundError`` naming a missing model or sidecar.
+    """
+
+    def __init__(self, model_path: str | Path | None = None, threads: int = 2) -> None:
+        import onnxruntime as ort
+
+        self.model_path = Path(model_path) if model_path is not None else MODEL_PATH
+        if not self.model_path.exists():
+            raise FileNotFoundError(f"{self.model_path}: keypoint model not found")
+        self.sidecar = read_sidecar(self.model_path)
+        if list(self.sidecar["joint_names"]) != list(KEYPOINT_NAMES):
+            raise ValueError(f"{self.model_path}: sidecar joint_names differ from KEYPOINT_NAMES")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = int(threads)
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.log_severity_level = 3
+        self.session = ort.InferenceSession(str(self.model_path), options, providers=["CPUExecutionProvider"])
+        layout = self.sidecar["input"]
+        self.input_name = layout["name"]
+        self.input_hw = (int(layout["height"]), int(layout["width"]))
+        self.split = float(self.sidecar["decoding"]["split_ratio"])
+        self.aspect = self.input_hw[1] / self.input_hw[0]
+        self._tracker: PersonTracker | None = None
+
+    def infer(self, rgb: np.ndarray, centre: np.ndarray, size: np.ndarray) -> np.ndarray:
+        """One pass on the region ``size = (w, h)`` around ``centre`` (pixels; aspect as the
+        input's): ``(24, 3)`` in image pixels + confidence."""
+        import cv2
+
+        matrix = roi_affine(centre, size, self.input_hw)
+        crop = cv2.warpAffine(np.asarray(rgb), matrix, (self.input_hw[1], self.input_hw[0]), flags=cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
+        x = np.ascontiguousarray(crop.transpose(2, 0, 1)[None], dtype=np.float32)
+        logits_x, logits_y = self.session.run(None, {self.input_name: x})
+        kp = decode_simcc(logits_x[0], logits_y[0], self.split)
+        inverse = invert_affine(matrix)
+        kp[:, :2] = kp[:, :2] @ inverse[:, :2].T + inverse[:, 2]
+        return kp
+
+    def _check(self, rgb: np.ndarray) -> np.ndarray:
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"expected an RGB image (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+        return rgb
+
+    def find_person(self, rgb: np.ndarray) -> np.ndarray:
+        """Search the whole image: a pass over it (letterboxed) and over full-height windows
+        across it, keep the most confident, then refine twice on the box of its keypoints."""
+        h, w = rgb.shape[:2]
+        candidates = [roi_from_box((0.0, 0.0, float(w), float(h)), self.aspect, 1.0)]
+        win_w = h * self.aspect
+        if w > win_w * 1.2:  # a wide frame: windows of the frame's height, half overlapping
+            n = int(math.ceil((w - win_w) / (win_w / 2))) + 1
+            for cx in np.linspace(win_w / 2, w - win_w / 2, n):
+                candidates.append((np.array([cx, h / 2]), np.array([win_w, h], float)))
+        best = max((self.infer(rgb, c, s) for c, s in candidates), key=person_score)
+        for _ in range(2):
+            box = box_from_keypoints(best)
+            if box is None:
+                break
+            refined = self.infer(rgb, *roi_from_box(box, self.aspect, 1.25))
+            if person_score(refined) < person_score(best) * 0.8:
+                break
+            best = refined
+        return best
+
+    def detect(self, rgb: np.ndarray, roi: tuple[float, float, float, float] | None = None) -> np.ndarray:
+        """Keypoints ``(24, 3)`` of the one person in ``rgb`` (see the class docstring)."""
+        rgb = self._check(rgb)
+        if roi is None:
+            return self.find_person(rgb)
+        return self.infer(rgb, *roi_from_box(roi, self.aspect, 1.25))
+
+    def track(self, rgb: np.ndarray) -> np.ndarray:
+        """``detect`` for the next frame of a video: the region comes from the last frame."""
+        if self._tracker is None:
+            self._tracker = PersonTracker(self)
+        return self._tracker.update(rgb)
+
+
+class PersonTracker:
+    """Single-person tracking as BlazePose does: the region of interest of each frame is the
+    box of the previous frame's keypoints; when the person score (``person_score``) falls
+    under ``min_score`` the person is searched again in the whole frame (``find_person``).
+    ``update(rgb) -> (24, 3)``; ``redetections`` counts the whole-frame searches."""
+
+    def __init__(self, detector: KeypointDetector, min_score: float = 0.35) -> None:
+        self.detector = detector
+        self.min_score = float(min_score)
+        self.box: tuple[float, float, float, float] | None = None
+        self.redetections = 0
+
+    def reset(self) -> None:
+        self.box = None
+
+    def update(self, rgb: np.ndarray) -> np.ndarray:
+        rgb = self.detector._check(rgb)
+        kp = None
+        if self.box is not None:
+            kp = self.detector.detect(rgb, self.box)
+        if kp is None or person_score(kp) < self.min_score:
+            self.redetections += 1
+            found = self.detector.find_person(rgb)
+            if kp is None or person_score(found) > person_score(kp):
+                kp = found
+        self.box = box_from_keypoints(kp) if person_score(kp) >= self.min_score else None
+        return kp
+
+
+def detect_video(source, detector: KeypointDetector | None = None) -> Iterator[tuple[object, np.ndarray]]:
+    """``(frame, keypoints (24, 3))`` for each frame of ``source`` (a ``FrameSource`` or
+    anything ``open_source`` opens), tracked with a ``PersonTracker``."""
+    from videomocap.sources import FrameSource, open_source
+
+    detector = detector or KeypointDetector()
+    tracker = PersonTracker(detector)
+    own = not isinstance(source, FrameSource)
+    src = open_source(source) if own else source
+    try:
+        for frame in src:
+            if frame.color is None:
+                raise ValueError(f"{src.name}: frame {frame.index} has no colour image")
+            yield frame, tracker.update(frame.color)
+    finally:
+        if own:
+            src.close()
+
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff")
+
+
+def image_files(folder: str | Path) -> list[Path]:
+    """The image files of ``folder``, sorted by name."""
+    return sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def draw_keypoints(rgb: np.ndarray, keypoints: np.ndarray, min_confidence: float = 0.2) -> np.ndarray:
+    """A copy of ``rgb`` with the skeleton of ``keypoints (24, 3)`` drawn (left blue, right red)."""
+    import cv2
+
+    out = np.ascontiguousarray(rgb).copy()
+    thick = max(1, int(round(max(out.shape[:2]) / 320)))
+    for a, b in LIMB_PAIRS:
+        if keypoints[a, 2] >= min_confidence and keypoints[b, 2] >= min_confidence:
+            name = KEYPOINT_NAMES[a] + KEYPOINT_NAMES[b]
+            colour = (40, 90, 255) if "left" in name else (255, 60, 40) if "right" in name else (60, 220, 60)
+            cv2.line(out, tuple(int(v) for v in keypoints[a, :2]), tuple(int(v) for v in keypoints[b, :2]), colour,
+                     thick, cv2.LINE_AA)
+    for x, y, c in keypoints:
+        if c >= min_confidence:
+            cv2.circle(out, (int(x), int(y)), thick + 1, (255, 255, 255), -1, cv2.LINE_AA)
+    return out
+
+
+def write_keypoints_json(path: str | Path, frames: Iterable[dict]) -> Path:
+    """Write KP.json atomically: ``{"joint_names": [...], "frames": [{"index", "image",
+    "keypoints": [[x, y, c], ...]}]}``; ``frames`` yields those frame dicts."""
+    import os
+    import tempfile
+
+    path = Path(path)
+    document = {"joint_names": list(KEYPOINT_NAMES), "frames": list(frames)}
+    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as handle:
+            json.dump(document, handle)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _frame_record(index: int, image: str | None, keypoints: np.ndarray) -> dict:
+    return {"index": int(index), "image": image,
+            "keypoints": [[round(float(x), 2), round(float(y), 2), round(float(c), 4)] for x, y, c in keypoints]}
+
+
+def run_detect(input_path: str | Path, output: str | Path, overlay: str | Path | None = None,
+               model_path: str | Path | None = None, threads: int = 2) -> dict:
+    """``videomocap detect``: keypoints of ``input_path`` (a folder of images, one person each,
+    or anything ``open_source`` reads: tracked) written to ``output`` (KP.json), and with
+    ``overlay`` an H.264 mp4 of the skeletons drawn on the frames. Returns ``{"frames": n,
+    "seconds": s, "fps": n / s}``."""
+    import time
+
+    import cv2
+
+    detector = KeypointDetector(model_path, threads=threads)
+    records, drawn = [], []
+    start = time.perf_counter()
+    path = Path(input_path)
+    folder_images = image_files(path) if path.is_dir() else []
+    fps = 30.0
+    if folder_images:
+        for i, file in enumerate(folder_images):
+            bgr = cv2.imread(str(file), cv2.IMREAD_COLOR)
+            if bgr is None:
+                from videomocap.errors import FormatError
+
+                raise FormatError(file, None, "cannot decode image")
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            kp = detector.detect(rgb)
+            records.append(_frame_record(i, file.name, kp))
+            if overlay:
+                drawn.append(draw_keypoints(rgb, kp))
+    else:
+        from videomocap.sources import open_source
+
+        with open_source(input_path) as source:
+            fps = source.fps or fps
+            for frame, kp in detect_video(source, detector):
+                records.append(_frame_record(frame.index, None, kp))
+                if overlay:
+                    drawn.append(draw_keypoints(frame.color, kp))
+    seconds = time.perf_counter() - start
+    write_keypoints_json(output, records)
+    if overlay and drawn:
+        _write_overlay(Path(overlay), drawn, fps)
+    return {"frames": len(records), "seconds": seconds, "fps": len(records) / max(seconds, 1e-9)}
+
+
+def _write_overlay(path: Path, images: list[np.ndarray], fps: float) -> None:
+    import os
+
+    import cv2
+
+    from videomocap.render import write_mp4
+
+    # one size for the video (folders of photos differ): pad each onto the largest, even
+    w = max(im.shape[1] for im in images)
+    h = max(im.shape[0] for im in images)
+    w, h = w + w % 2, h + h % 2
+
+    def frames():
+        for im in images:
+            if im.shape[:2] != (h, w):
+                scale = min(w / im.shape[1], h / im.shape[0])
+                im = cv2.resize(im, (int(im.shape[1] * scale), int(im.shape[0] * scale)))
+                canvas = np.zeros((h, w, 3), np.uint8)
+                canvas[: im.shape[0], : im.shape[1]] = im
+                im = canvas
+            yield im
+
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix or '.mp4'}")
+    write_mp4(tmp, frames(), (w, h), fps)
+    os.replace(tmp, path)

@@ -1,0 +1,106 @@
+"""The keypoint network: a ShuffleNetV2-1.0 backbone (Ma et al., ECCV 2018; written by hand,
+no pretrained weights) and a SimCC head (Li et al., ECCV 2022; RTMPose's layout): per keypoint,
+a few stride-32 feature maps flattened and mapped by an MLP to 1D classification logits over
+``split`` bins per input pixel, one vector along x and one along y.
+
+``KeypointNet()(x)`` with ``x (B, 3, H, W)`` float RGB in 0..255 (normalised inside, so the
+ONNX file takes plain pixels) returns ``(simcc_x (B, K, W*split), simcc_y (B, K, H*split))``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+MEAN = (123.675, 116.28, 103.53)  # ImageNet RGB mean and std, 0..255
+STD = (58.395, 57.12, 57.375)
+
+
+def _channel_shuffle(x: torch.Tensor, groups: int = 2) -> torch.Tensor:
+    b, c, h, w = x.shape
+    return x.view(b, groups, c // groups, h, w).transpose(1, 2).reshape(b, c, h, w)
+
+
+def _conv_bn(cin: int, cout: int, k: int, stride: int = 1, groups: int = 1, relu: bool = True) -> nn.Sequential:
+    layers: list[nn.Module] = [nn.Conv2d(cin, cout, k, stride, k // 2, groups=groups, bias=False), nn.BatchNorm2d(cout)]
+    if relu:
+        layers.append(nn.ReLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+class ShuffleBlock(nn.Module):
+    """ShuffleNetV2 unit: stride 1 splits the channels and transforms one half; stride 2
+    transforms both halves (one through a depthwise stride-2 branch) and doubles the width."""
+
+    def __init__(self, cin: int, cout: int, stride: int) -> None:
+        super().__init__()
+        self.stride = stride
+        half = cout // 2
+        if stride == 2:
+            self.branch1 = nn.Sequential(_conv_bn(cin, cin, 3, 2, groups=cin, relu=False), _conv_bn(cin, half, 1))
+            inner = cin
+        else:
+            self.branch1 = None
+            inner = half
+        self.branch2 = nn.Sequential(_conv_bn(inner, half, 1), _conv_bn(half, half, 3, stride, groups=half, relu=False),
+                                     _conv_bn(half, half, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.branch1 is None:
+            a, b = x.chunk(2, dim=1)
+            out = torch.cat([a, self.branch2(b)], dim=1)
+        else:
+            out = torch.cat([self.branch1(x), self.branch2(x)], dim=1)
+        return _channel_shuffle(out)
+
+
+class KeypointNet(nn.Module):
+    """ShuffleNetV2 + SimCC for ``n_keypoints`` at input ``(height, width)`` pixels."""
+
+    def __init__(self, n_keypoints: int = 24, height: int = 256, width: int = 192, split: float = 2.0,
+                 widths: tuple[int, ...] = (24, 116, 232, 464), repeats: tuple[int, ...] = (4, 8, 4),
+                 maps_per_keypoint: int = 4, hidden: int = 256) -> None:
+        super().__init__()
+        self.n_keypoints, self.height, self.width, self.split = n_keypoints, height, width, split
+        self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
+        self.stem = nn.Sequential(_conv_bn(3, widths[0], 3, 2), nn.MaxPool2d(3, 2, 1))
+        stages, cin = [], widths[0]
+        for cout, n in zip(widths[1:], repeats, strict=True):
+            blocks = [ShuffleBlock(cin, cout, 2)] + [ShuffleBlock(cout, cout, 1) for _ in range(n - 1)]
+            stages.append(nn.Sequential(*blocks))
+            cin = cout
+        self.stages = nn.Sequential(*stages)
+        self.maps_per_keypoint = maps_per_keypoint
+        self.to_maps = nn.Conv2d(cin, n_keypoints * maps_per_keypoint, 5, 1, 2)
+        cells = ((height + 31) // 32) * ((width + 31) // 32) * maps_per_keypoint
+        self.mlp = nn.Sequential(nn.Linear(cells, hidden), nn.LayerNorm(hidden), nn.GELU(), nn.Linear(hidden, hidden),
+                                 nn.GELU())
+        self.to_x = nn.Linear(hidden, int(width * split))
+        self.to_y = nn.Linear(hidden, int(height * split))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = (x - self.mean) / self.std
+        f = self.stages(self.stem(x))
+        maps = self.to_maps(f)  # (B, K*m, h, w)
+        b = maps.shape[0]
+        tokens = self.mlp(maps.reshape(b, self.n_keypoints, -1))
+        return self.to_x(tokens), self.to_y(tokens)
+
+
+def simcc_targets(points: torch.Tensor, width: int, height: int, split: float, sigma: tuple[float, float]
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gaussian 1D labels (normalised to sum 1) for input-pixel ``points (B, K, 2)``:
+    ``(B, K, width*split)`` and ``(B, K, height*split)``; ``sigma`` in bins (x, y)."""
+    bx = torch.arange(int(width * split), dtype=points.dtype)
+    by = torch.arange(int(height * split), dtype=points.dtype)
+    tx = torch.exp(-0.5 * ((bx - points[..., :1] * split) / sigma[0]) ** 2)
+    ty = torch.exp(-0.5 * ((by - points[..., 1:2] * split) / sigma[1]) ** 2)
+    return tx / tx.sum(-1, keepdim=True).clamp_min(1e-12), ty / ty.sum(-1, keepdim=True).clamp_min(1e-12)
+
+
+def simcc_loss(logits_x: torch.Tensor, logits_y: torch.Tensor, target_x: torch.Tensor, target_y: torch.Tensor,
+               ) -> torch.Tensor:
+    """Soft-label cross entropy per keypoint ``(B, K)`` (KL to the Gaussian labels up to a
+    constant), summed over x and y."""
+    return -(target_x * torch.log_softmax(logits_x, -1)).sum(-1) - (target_y * torch.log_softmax(logits_y, -1)).sum(-1)
