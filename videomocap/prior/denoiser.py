@@ -1,25 +1,28 @@
 """The denoiser: the most plausible clean motion under the prior, given noisy dofs.
 
-Both modes solve the same MAP problem in the prior's decoupled coordinates ``u`` (principal
-pose coordinates ``z`` and the root's features, ``BoundPrior.to_coordinates``)::
+Both modes minimise the same negative log-posterior over the clip's features ``x``
+(``features.FeatureMap``: 6D local rotations, root position in leg lengths)::
 
-    sum_t,g  w[t, g] |x[t, g] - y[t, g]|^2 / s_g^2      data: per joint group g, robust weights
-  + sum_t,i  u[t, i]^2 / var_i                          pose prior (Gaussian)
-  + sum_t,i  (u[t+1, i] - 2 u[t, i] + u[t-1, i])^2 / q_i  motion prior (white accelerations)
+    1/2 sum_t,g  w[t, g] |x[t, g] - y[t, g]|^2 / s_g^2                 data, per joint group g
+  + 1/2 sum_t,f  (x[t+1, f] - 2 x[t, f] + x[t-1, f])^2 / q_f           motion prior
+  + 1/2 pose_weight sum_t (x[t] - m)^T Lambda (x[t] - m)              pose prior
 
-``w = confidence * valid * cauchy(residual)`` (iteratively reweighted, so spikes such as swapped
-limbs or flipped joints lose their pull); missing frames and occluded joints have ``w = 0``
-and are filled by the priors. A per-frame weight shared by all pose groups makes the problem
-separate into one pentadiagonal system per coordinate; unequal group weights within a frame
-are handled by majorisation (the lighter groups' targets move towards the current estimate),
-which keeps every step an exact banded solve.
+``q_f`` is the prior's acceleration covariance (learned in its principal coordinates) on
+feature ``f``, scaled (``DenoiseSettings.accel_scale``); ``Lambda`` the pose precision, centred
+on the clip's own median pose ``m`` (a new performer's rest posture is not noise);
+``s_g^2`` the noise level of each group, estimated from the clip's fourth differences;
+``w = confidence * valid * cauchy(residual)``, iteratively reweighted, so spikes (swapped
+limbs, flipped joints) lose their pull; missing frames and occluded joints have ``w = 0`` and
+are filled by the priors. The pose term is majorised by a diagonal at the current estimate,
+so each reweighting round is one pentadiagonal solve per feature (``O(T F)``), exact whatever
+the mix of noise levels across joints.
 
-- ``denoise`` (offline): whole-clip smoothing, a few reweighting rounds of banded solves
-  (``O(T F)`` per round).
-- ``OnlineDenoiser`` (live): the same model as a Kalman filter per coordinate (state
-  ``(u[t], u[t-1])``, which reproduces the acceleration term exactly), robust gating against the
-  prediction, and a fixed-lag Rauch-Tung-Striebel pass: ``push(frame)`` returns the frame
-  ``lag`` frames back, which never changes once returned (causal).
+- ``denoise`` (offline): whole-clip smoothing, a few reweighting rounds.
+- ``OnlineDenoiser`` (live): the same model as a Kalman filter per feature (state
+  ``(x[t], x[t-1])``, which reproduces the acceleration term exactly), robust weights against
+  a running median that looks ``min(4, lag)`` frames ahead, and a fixed-lag Rauch-Tung-Striebel
+  pass over the rest of the lag: ``push(frame)`` returns the frame ``lag`` frames back, which
+  never changes once returned (causal).
 """
 
 from __future__ import annotations
@@ -34,9 +37,11 @@ from scipy.ndimage import median_filter
 from videomocap.prior.model import BoundPrior, MotionPrior, load_default
 from videomocap.skeleton import Motion, Skeleton
 
+CENTRE_POSE = True  # centre the pose term on the clip's median pose
 ROBUST_SCALE = 3.0  # residuals beyond ~3 noise sigmas per dimension lose half their weight
-MIN_ANGLE_STD = np.radians(0.25)
-MIN_POSITION_STD = 0.001  # leg lengths (about 1 mm)
+MIN_ANGLE_STD = np.radians(0.03)
+NOISE_DIFFERENCE = (1.0, -4.0, 6.0, -4.0, 1.0)  # fourth difference
+MIN_POSITION_STD = 0.0002  # leg lengths (about 0.2 mm)
 
 
 def _bind(prior: MotionPrior | BoundPrior | None, motion: Motion) -> BoundPrior:
@@ -53,15 +58,49 @@ def _bind(prior: MotionPrior | BoundPrior | None, motion: Motion) -> BoundPrior:
 class DenoiseSettings:
     """The denoiser's knobs (defaults chosen on train subjects by ``scripts/bench_prior.py``).
 
-    ``accel_scale`` multiplies the prior's acceleration variances (they are measured with
-    heavy tails, which a Gaussian over-states); ``pose_weight`` scales the per-frame pose
-    term (the marginal pose Gaussian applied at every frame would otherwise count the same
-    evidence once per frame); ``iterations`` of reweighting.
+    ``accel_scale`` multiplies the prior's acceleration variances (measured with heavy tails,
+    which a Gaussian over-states); ``pose_weight`` scales the per-frame pose term (the
+    marginal pose Gaussian at every frame would count the same evidence once per frame);
+    ``iterations`` of reweighting. Chosen leave-one-subject-out on train clips (16_15, 127_07,
+    05_02, 14_06; the val subjects never): ``accel_scale`` 0.01 was best for Gaussian noise,
+    0.03 for IK jitter and the mix; ``pose_weight`` 0.01 is neutral there and larger weights
+    cost accuracy (0.3: +4 mm on IK jitter).
     """
 
-    accel_scale: float = 0.03
+    accel_scale: float = 0.02
     pose_weight: float = 0.01
+    position_accel_scale: float | None = None  # the root position's, if not ``accel_scale``
     iterations: int = 8
+
+
+class _PoseStep:
+    """The pose term ``w/2 (x - mean)^T Lambda (x - mean)`` majorised at ``x_k`` by ``L/2 |x - x_k|^2``
+    plus its gradient (``L`` = the largest eigenvalue of ``w Lambda``): returns the diagonal
+    ``(..., F)`` to add and the gradient ``(..., F)`` (zero outside the pose features)."""
+
+    def __init__(self, bound: BoundPrior, weight: float, centre: bool = CENTRE_POSE):
+        self.bound = bound
+        self.weight = weight
+        self.centre = centre
+        self.bound_value = weight / float(bound.prior.var.min())
+
+    def __call__(self, x: np.ndarray, mean: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        extra = np.zeros(x.shape[-1])
+        shift = np.zeros_like(x)
+        if self.weight > 0:
+            bound = self.bound
+            if mean is None:
+                mean = np.median(x[..., bound.pose], axis=0) if self.centre and x.ndim == 2 else bound.prior.mean
+            extra[bound.pose] = self.bound_value
+            shift[..., bound.pose] = self.weight * ((x[..., bound.pose] - mean) @ bound._precision)
+        return extra, shift
+
+
+def _accel_scales(bound: BoundPrior, settings: DenoiseSettings) -> np.ndarray:
+    scales = np.full(bound.features.n_features, settings.accel_scale)
+    if settings.position_accel_scale is not None:
+        scales[-3:] = settings.position_accel_scale
+    return scales
 
 
 class _Groups:
@@ -120,20 +159,33 @@ def _interpolate(values: np.ndarray) -> np.ndarray:
 def _noise_var(features: np.ndarray, weights: np.ndarray, groups: _Groups) -> np.ndarray:
     """``(G,)`` noise variance per feature of each group, from robust second differences.
 
-    White noise of variance ``s^2`` gives second differences of variance ``6 s^2``; the median
-    over frames of a group's squared norm, divided by the chi-square median of its size, makes
-    it robust to spikes and to the motion's own (sparse) accelerations. Pose groups share the
+    White noise of variance ``s^2`` gives fourth differences of variance ``70 s^2``, while the
+    smooth motion itself hardly passes; a group's squared norms are averaged over frames
+    without those beyond ten times their median (spikes). Pose groups share the
     median of their estimates (one noise level for the whole body), floored.
     """
-    ok = (weights > 0).astype(np.float64)
-    triple = ok[2:] * ok[1:-1] * ok[:-2]
-    accel = features[2:] - 2 * features[1:-1] + features[:-2]
+    ok = weights > 0
+    T = len(features)
+    k = len(NOISE_DIFFERENCE) - 1
+    if T <= k:
+        return np.r_[np.full(groups.n - 1, MIN_ANGLE_STD**2), MIN_POSITION_STD**2]
+    # High-order differences: white noise passes with gain sum(c^2), smooth motion hardly at all.
+    accel = sum(c * features[i : T - k + i] for i, c in enumerate(NOISE_DIFFERENCE))
+    triple = np.ones((T - k, groups.n), dtype=bool)
+    for i in range(k + 1):
+        triple &= ok[i : T - k + i]
+    gain = float(np.sum(np.square(NOISE_DIFFERENCE)))
     norms = groups.reduce_sq(accel)
     out = np.empty(groups.n)
     for g in range(groups.n):
-        samples = norms[triple[:, g] > 0, g]
-        chi2_median = groups.size[g] * (1 - 2 / (9 * groups.size[g])) ** 3  # Wilson-Hilferty
-        out[g] = np.median(samples) / chi2_median / 6.0 if samples.size else np.nan
+        samples = norms[triple[:, g], g]
+        if not samples.size:
+            out[g] = np.nan
+            continue
+        # A mean without the outliers (spikes are orders of magnitude beyond 10 medians):
+        # unbiased whatever the noise's shape inside the group, unlike a median.
+        kept = samples[samples <= 10.0 * np.median(samples)]
+        out[g] = np.mean(kept) / (gain * groups.size[g])
     pose = out[1:-1]
     shared = np.nanmedian(pose) if np.isfinite(pose).any() else MIN_ANGLE_STD**2
     out[1:-1] = np.maximum(np.where(np.isfinite(pose), pose, shared), shared * 0.25)
@@ -149,28 +201,35 @@ def _robust_weights(
     return base / (1.0 + r2 / ROBUST_SCALE**2)
 
 
-def _banded_solve(diagonal: np.ndarray, inverse_q: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Solve ``(diag(diagonal[:, i]) + D^T D / q_i) u_i = rhs_i`` for every column ``i``.
+def _banded_solve(
+    diagonal: np.ndarray, inverse_q: np.ndarray, rhs: np.ndarray, accel_weights: np.ndarray | None = None
+) -> np.ndarray:
+    """Solve ``(diag(diagonal[:, i]) + D^T W_i D / q_i) u_i = rhs_i`` for every column ``i``.
 
-    ``diagonal``, ``rhs`` ``(T, F)``; ``inverse_q`` ``(F,)``; ``D`` the second difference.
+    ``diagonal``, ``rhs`` ``(T, F)``; ``inverse_q`` ``(F,)``; ``D`` the second difference;
+    ``accel_weights`` ``(T - 2, F)`` per-acceleration weights ``W`` (ones if None).
     """
     T, F = rhs.shape
-    out = np.empty_like(rhs)
     if T < 3:
         return rhs / np.maximum(diagonal, 1e-12)
-    dtd0 = np.full(T, 6.0)
-    dtd0[[0, -1]] = 1.0
-    dtd0[[1, -2]] = 5.0 if T > 3 else dtd0[[1, -2]]
-    if T == 3:
-        dtd0[:] = [1.0, 4.0, 1.0]
-    dtd1 = np.full(T - 1, -4.0)
-    dtd1[[0, -1]] = -2.0
-    dtd2 = np.ones(T - 2)
+    w = np.ones((T - 2, F)) if accel_weights is None else accel_weights
+    w = w * inverse_q
+    # D^T W D: row r of D covers frames r, r+1, r+2 with (1, -2, 1).
+    main = np.zeros((T, F))
+    main[:-2] += w
+    main[1:-1] += 4 * w
+    main[2:] += w
+    first = np.zeros((T - 1, F))
+    first[:-1] -= 2 * w
+    first[1:] -= 2 * w
+    second = w
+    out = np.empty_like(rhs)
     ab = np.zeros((3, T))
+    main = main + diagonal + 1e-10
     for i in range(F):
-        ab[0, 2:] = dtd2 * inverse_q[i]
-        ab[1, 1:] = dtd1 * inverse_q[i]
-        ab[2] = dtd0 * inverse_q[i] + diagonal[:, i] + 1e-10
+        ab[0, 2:] = second[:, i]
+        ab[1, 1:] = first[:, i]
+        ab[2] = main[:, i]
         out[:, i] = solveh_banded(ab, rhs[:, i], check_finite=False)
     return out
 
@@ -203,23 +262,14 @@ def denoise_dofs(
         noise_var[:-1] = max(noise_std**2, MIN_ANGLE_STD**2)
     # Robust start: a running median over valid samples (interpolated) discards short spikes.
     x = median_filter(y, size=(9, 1), mode="nearest")
-    inverse_q = 1.0 / (bound.accel_var(fps) * settings.accel_scale)
-    inverse_var = settings.pose_weight / bound.pose_var
-    P = bound.prior.n_pose
+    inverse_q = 1.0 / (bound.feature_accel_var(fps) * _accel_scales(bound, settings))
+    pose_step = _PoseStep(bound, settings.pose_weight)
     for _ in range(settings.iterations):
-        precision = _robust_weights(x, y, base, noise_var, groups) / noise_var
-        # One precision per frame for all pose groups (they mix in z), the largest: lighter
-        # groups' targets move towards the current estimate (majorisation, exact at the fixed point).
-        shared = precision.copy()
-        shared[:, 1:-1] = precision[:, 1:-1].max(axis=1, keepdims=True)
-        ratio = np.divide(precision, shared, out=np.zeros_like(precision), where=shared > 0)
-        target = bound.to_coordinates(x + groups.expand(ratio) * (y - x))
-        u_precision = np.empty_like(target)
-        u_precision[:, :P] = shared[:, 1:2]
-        u_precision[:, P : P + 6] = shared[:, :1]
-        u_precision[:, P + 6 :] = shared[:, -1:]
-        u = _banded_solve(u_precision + inverse_var, inverse_q, u_precision * target)
-        x = bound.from_coordinates(u)
+        precision = groups.expand(_robust_weights(x, y, base, noise_var, groups) / noise_var)
+        # The pose prior's quadratic, majorised by a diagonal at the current estimate, keeps
+        # every feature's system separate (heterogeneous noise is then solved exactly).
+        extra, shift = pose_step(x)
+        x = _banded_solve(precision + extra, inverse_q, precision * y + extra * x - shift)
     return bound.features.to_dofs(x, reference=median_filter(reference, size=(9, 1), mode="nearest"))
 
 
@@ -268,8 +318,8 @@ class OnlineDenoiser:
         self.lag = int(lag)
         self.groups = _Groups(self.bound)
         self.noise_std = noise_std
-        self.q = self.bound.accel_var(fps) * self.settings.accel_scale
-        self.inverse_var = self.settings.pose_weight / self.bound.pose_var
+        self.q = self.bound.feature_accel_var(fps) * _accel_scales(self.bound, self.settings)
+        self._pose_step = _PoseStep(self.bound, self.settings.pose_weight)
         self._window = deque(maxlen=max(noise_window, 3))  # (features, weights) of recent frames
         self._noise = None
         self._state: tuple[np.ndarray, np.ndarray] | None = None  # mean (F, 2), cov (F, 3)
@@ -283,7 +333,7 @@ class OnlineDenoiser:
         self._emitted = 0
         self._last_reference = np.zeros(skeleton.n_dofs)
         self._frames = 0
-        self._basis_sq = self.bound.prior.basis**2
+        self._pose_mean = self.bound.prior.mean.copy()
 
     def _noise_var(self) -> np.ndarray:
         # Re-estimated every few frames (a median over the window costs ~0.1 ms).
@@ -322,7 +372,6 @@ class OnlineDenoiser:
         bound, groups = self.bound, self.groups
         y, valid, reference = self._pending[position]
         noise_var = self._noise_var()
-        P = bound.prior.n_pose
         # Robust weights against the running median of the frames around this one (causal:
         # only ``look`` frames ahead, inside the lag); a median keeps monotone motion exact.
         window = np.asarray([f for f, _, _ in self._pending])
@@ -336,33 +385,31 @@ class OnlineDenoiser:
             r2 = groups.reduce_sq(y - medians) / (noise_var * groups.size)
             weights = valid / (1.0 + r2 / ROBUST_SCALE**2)
         if self._state is None:
-            # Start at the observation with a broad variance (the prior's, or 1 for the root).
-            u0 = bound.to_coordinates(y)
-            big = np.where(np.isfinite(bound.pose_var), bound.pose_var, 1.0)
-            mean = np.stack([u0, u0], axis=1)
-            cov = np.stack([big, big * 0.99, big], axis=1)
+            # Start at the observation with a broad variance.
+            mean = np.stack([y, y], axis=1)
+            cov = np.stack([np.ones_like(y), np.full_like(y, 0.99), np.ones_like(y)], axis=1)
         else:
             m, c = self._state
-            # Transition (u_t, u_{t-1}) -> (2 u_t - u_{t-1} + w, u_t), w ~ N(0, q).
+            # Transition (x_t, x_{t-1}) -> (2 x_t - x_{t-1} + w, x_t), w ~ N(0, q), per feature.
             mean = np.stack([2 * m[:, 0] - m[:, 1], m[:, 0]], axis=1)
             p00, p01, p11 = c[:, 0], c[:, 1], c[:, 2]
             cov = np.stack([4 * p00 - 4 * p01 + p11 + self.q, 2 * p00 - p01, p00], axis=1)
         predicted_mean, predicted_cov = mean, cov
-        x_pred = bound.from_coordinates(mean[:, 0])
-        precision = weights / noise_var
-        shared = precision.copy()
-        shared[1:-1] = precision[1:-1].max()
-        ratio = np.divide(precision, shared, out=np.zeros_like(precision), where=shared > 0)
-        u_target = bound.to_coordinates(x_pred + groups.expand(ratio) * (y - x_pred))
-        u_precision = np.empty(len(u_target))
-        u_precision[:P] = shared[1]
-        u_precision[P : P + 6] = shared[0]
-        u_precision[P + 6 :] = shared[-1]
-        # The data and the pose prior (mean 0) as one scalar measurement of u_t per coordinate.
-        obs_precision = u_precision + self.inverse_var
+        x_pred = mean[:, 0]
+        precision = groups.expand(weights / noise_var)
+        # The pose term, majorised at the prediction around a running mean pose (as offline).
+        if self.settings.pose_weight > 0:
+            seen_pose = valid[1:-1].min() > 0
+            if seen_pose:
+                self._pose_mean += (y[bound.pose] - self._pose_mean) / min(self._frames, 240)
+            extra, shift = self._pose_step(x_pred, self._pose_mean)
+        else:
+            extra, shift = np.zeros_like(y), np.zeros_like(y)
+        # Data and pose term fused into one scalar measurement of x_t per feature.
+        obs_precision = precision + extra
         has = obs_precision > 0
-        obs_value = np.divide(u_precision * u_target, obs_precision, out=np.zeros_like(u_target), where=has)
-        s = cov[:, 0] + np.divide(1.0, obs_precision, out=np.full_like(u_target, np.inf), where=has)
+        obs_value = np.divide(precision * y + extra * x_pred - shift, obs_precision, out=np.zeros_like(y), where=has)
+        s = cov[:, 0] + np.divide(1.0, obs_precision, out=np.full_like(y, np.inf), where=has)
         k0 = np.where(has, cov[:, 0] / s, 0.0)
         k1 = np.where(has, cov[:, 1] / s, 0.0)
         innovation = np.where(has, obs_value - mean[:, 0], 0.0)
@@ -402,7 +449,7 @@ class OnlineDenoiser:
             d1 = sm[:, 1] - pm[:, 1]
             # Only the means are needed (the smoothed covariances do not feed back).
             sm = fm + np.stack([g00 * d0 + g01 * d1, g10 * d0 + g11 * d1], axis=1)
-        x = self.bound.from_coordinates(sm[:, 0])
+        x = sm[:, 0]
         reference = self._references[index]
         return self.bound.features.to_dofs(x[None], reference=reference[None])[0]
 

@@ -18,8 +18,8 @@ from functools import cached_property
 
 import numpy as np
 
-from videomocap.rotations import axis_rotation, euler_to_matrix, sixd_to_matrix
-from videomocap.skeleton import Skeleton, dofs_from_local_rotations, root_positions
+from videomocap.rotations import axis_rotation, euler_to_matrix, project_to_axes, sixd_to_matrix
+from videomocap.skeleton import Skeleton, root_positions
 
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
@@ -176,31 +176,30 @@ class FeatureMap:
         features = np.asarray(features, dtype=np.float64)
         batch = features.shape[:-1]
         skel = self.skeleton
-        local = np.broadcast_to(np.eye(3), batch + (skel.n_joints, 3, 3)).copy()
-        for n, j in enumerate(self.joints):
-            local[..., j, :, :] = sixd_to_matrix(features[..., 6 * n : 6 * n + 6])
-        if reference is not None:
-            reference = np.asarray(reference, dtype=np.float64)
-            # Keep the reference's local rotations for joints outside the prior.
-            others = [j for j in skel.rotating_joints if j not in self.joints]
-            if others:
-                from videomocap.skeleton import local_rotations
-
-                local[..., others, :, :] = local_rotations(skel, reference)[..., others, :, :]
-        root = features[..., -3:] * self.leg
-        dofs = dofs_from_local_rotations(skel, local, root)
-        if reference is not None:
-            for cols, order in zip(self.columns, self.orders, strict=True):
+        flat = features.reshape(-1, features.shape[-1])
+        B = len(flat)
+        if reference is None:
+            dofs = np.zeros((B, skel.n_dofs))
+        else:
+            reference = np.broadcast_to(np.asarray(reference, dtype=np.float64), batch + (skel.n_dofs,))
+            dofs = reference.reshape(B, skel.n_dofs).copy()
+        # All joints at once: 6D -> L, then M = C^T L C, then each order group's Euler angles.
+        local = sixd_to_matrix(self._rotation_view(flat))  # (B, n, 3, 3)
+        axes = skel.axes[list(self.joints)]
+        m = np.swapaxes(axes, -1, -2) @ local @ axes
+        for order, members, columns, _ in self._groups:
+            angles = project_to_axes(m[:, members], order)  # (B, n, k)
+            if reference is not None:
+                previous = dofs[:, columns]
                 if len(order) == 3 and len(set(order)) == 3:
-                    dofs[..., cols] = _nearest_branch(dofs[..., cols], reference[..., cols], order)
+                    angles = _nearest_branch(angles, previous, order)
                 else:
-                    dofs[..., cols] = _wrap_near(dofs[..., cols], reference[..., cols])
-            fixed = np.ones(skel.n_dofs, dtype=bool)
-            for cols in self.columns:
-                fixed[cols] = False
-            fixed[self.translation_columns[self.translation_columns >= 0]] = False
-            dofs[..., fixed] = reference[..., fixed]
-        return dofs
+                    angles = _wrap_near(angles, previous)
+            dofs[:, columns] = angles
+        for axis, c in enumerate(self.translation_columns):
+            if c >= 0:
+                dofs[:, c] = flat[:, self.n_rotation_features + axis] * self.leg - skel.root_position[axis]
+        return dofs.reshape(batch + (skel.n_dofs,))
 
 
 def _derivative(m: np.ndarray, angles: np.ndarray, order: str, i: int) -> np.ndarray:

@@ -260,6 +260,16 @@ class BoundPrior:
         """``(F,)`` acceleration variance per coordinate at ``fps`` (per frame squared)."""
         return self.prior.accel_var * (REFERENCE_FPS / fps) ** 4
 
+    def feature_accel_var(self, fps: float) -> np.ndarray:
+        """``(F,)`` acceleration variance per *feature* at ``fps``: the diagonal of the model's
+        acceleration covariance ``V diag(accel_var) V^T`` (pose), the root's own."""
+        q = self.accel_var(fps)
+        P = self.prior.n_pose
+        out = np.empty(self.features.n_features)
+        out[self.pose] = (self.prior.basis**2) @ q[:P]
+        out[self.root] = q[P:]
+        return out
+
     # ------------------------------------------------------------------ NLL
     def _limit_penalty(self, dofs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         values = dofs[..., self._limited]
