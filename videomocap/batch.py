@@ -21,7 +21,8 @@ one JSON line per input to ``out/manifest.jsonl`` as each finishes:
 - One failing input (a missing path, a glob matching nothing, a corrupt file, a worker dying
   three times under it) gives a ``failed`` line with the error and never stops the batch.
 - Deterministic: the task functions write the same bytes for the same input and options in any
-  worker; the engine only decides where they run.
+  worker; the engine only decides where they run (largest inputs first, so the longest one does
+  not start last and hold the end of the batch).
 
 ``sum_statistics`` and ``build_prior`` map the prior builder's per-clip statistics over an engine
 and reduce them in clip order (same bits whichever engine); ``map_items`` maps any per-item
@@ -485,10 +486,11 @@ def run_batch(
         from tqdm import tqdm
 
         bar = tqdm(total=len(todo), unit="clip", file=sys.stderr, dynamic_ncols=True, desc=spec.name)
+    stats = {item.key: input_stat(item.path) for item in todo}
+    # Largest inputs first: the batch ends when its longest input does, so start that one early.
+    todo.sort(key=lambda item: (-stats[item.key][0], item.key))
     work = []
-    stats = {}
     for item in todo:
-        stats[item.key] = input_stat(item.path)
         work.append({"input": str(item.path), "func": spec.func, "outdir": str(out), "outputs": planned[item.key]})
     interrupted = True
     try:
