@@ -381,3 +381,22 @@ def test_cli_batch_exit_codes(inputs, tmp_path, capsys):
     assert main(["batch", str(inputs), "-o", str(tmp_path / "o"), "--address", "auto"]) == 2
     assert main(["batch", str(inputs), "-o", str(tmp_path / "o"), "--workers", "0"]) == 2
     assert main(["batch", str(inputs), "-o", str(tmp_path / "o"), "--option", "novalue"]) == 2
+
+
+def test_a_second_batch_on_the_same_outdir_is_refused(inputs, tmp_path, capsys):
+    import fcntl
+
+    from videomocap.batch import BatchBusy
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with open(out / ".batch.lock", "a+") as held:  # as a running driver holds it
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        held.write(f"pid {os.getpid()} on here\n")
+        held.flush()
+        with pytest.raises(BatchBusy, match=f"pid {os.getpid()}"):
+            run_batch([str(inputs / "b")], out, task="decode", progress=False)
+        assert main(["batch", str(inputs / "b"), "-o", str(out), "--task", "decode"]) == 1
+        assert "another batch is writing here" in capsys.readouterr().err
+        assert not (out / MANIFEST).exists()
+    assert run_batch([str(inputs / "b")], out, task="decode", workers=1, progress=False).ok == 3  # released

@@ -31,6 +31,7 @@ function (e.g. a synthetic data set's per-shard function).
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import glob
 import hashlib
@@ -434,11 +435,46 @@ def run_batch(
     ``progress``: a tqdm bar on stderr (default: when stderr is a terminal); ``on_outcome``: called
     with each ``Outcome`` after its line is written. Returns the ``BatchSummary``. Ctrl-C stops
     the workers and raises ``KeyboardInterrupt`` with every finished input's line written.
+    Raises ``BatchBusy`` when another batch is running on ``outdir``.
     """
-    spec = TASKS[task] if isinstance(task, str) else task
-    options = json.loads(json.dumps(dict(options or {}), sort_keys=True))
     out = Path(outdir).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    with _outdir_lock(out):
+        return _run_batch(inputs, out, task=task, options=options, engine=engine, workers=workers,
+                          address=address, progress=progress, rehash=rehash, on_outcome=on_outcome)
+
+
+class BatchBusy(RuntimeError):
+    """Another batch holds the output folder (one driver per OUTDIR: two would do work twice)."""
+
+
+@contextlib.contextmanager
+def _outdir_lock(out: Path):
+    """Hold ``OUTDIR/.batch.lock`` (``flock``, released when the driver exits, even killed)."""
+    import fcntl
+
+    path = out / ".batch.lock"
+    handle = open(path, "a+")
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            raise BatchBusy(f"{out}: another batch is writing here ({handle.read().strip() or 'pid unknown'})") \
+                from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()} on {platform.node()}\n")
+        handle.flush()
+        yield
+    finally:
+        handle.close()
+
+
+def _run_batch(inputs, out: Path, *, task, options, engine, workers, address, progress, rehash,
+               on_outcome) -> BatchSummary:
+    spec = TASKS[task] if isinstance(task, str) else task
+    options = json.loads(json.dumps(dict(options or {}), sort_keys=True))
     manifest = out / MANIFEST
     _repair_manifest(manifest)
     started = time.perf_counter()

@@ -475,7 +475,7 @@ def _add_batch(subparsers: argparse._SubParsersAction) -> None:
         import json
         from pathlib import Path
 
-        from videomocap.batch import TASKS, run_batch
+        from videomocap.batch import TASKS, BatchBusy, run_batch
 
         if args.task not in TASKS:
             raise UsageError(f"--task must be one of {', '.join(TASKS)}, got {args.task!r}")
@@ -506,6 +506,9 @@ def _add_batch(subparsers: argparse._SubParsersAction) -> None:
                                 progress=False if args.no_progress else None, rehash=args.rehash)
         except ImportError as error:
             raise UsageError(str(error)) from None
+        except BatchBusy as error:
+            print(f"videomocap batch: error: {error}", file=sys.stderr)
+            return 1
         print(json.dumps(summary.to_json()) if args.json else summary.text())
         return 1 if summary.failed else 0
 
