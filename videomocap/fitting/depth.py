@@ -31,7 +31,7 @@ open3d is imported only here (``point_cloud``, ``fit_plane_ransac``).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -133,6 +133,47 @@ class CapsuleBody:
         rest = body.rest_vertices()
         return cls(skeleton, body.capsule_bones.copy(), along, across, body.capsule_radii.copy(),
                    float(rest[:, 1].max() - rest[:, 1].min()))
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceModel:
+    """A subsample of the skinned body's surface, each vertex rigid on its dominant bone, in the
+    same per-bone form as ``CapsuleBody`` (so lengths and girth stay parameters): ``bones (V,)``,
+    ``along (V,)``, ``across (V, 3)`` metres, ``normals (V, 3)`` rest-frame unit normals."""
+
+    bones: np.ndarray
+    along: np.ndarray
+    across: np.ndarray
+    normals: np.ndarray
+
+    @classmethod
+    def from_body(cls, body: Body, count: int = 1500, seed: int = 0) -> SurfaceModel:
+        skeleton = body.skeleton
+        rest = body.rest_vertices()
+        normals = _vertex_normals(rest, body.faces)
+        dominant = body.influences[np.arange(len(rest)), np.argmax(body.influence_weights, axis=1)]
+        pick = np.random.default_rng(seed).choice(len(rest), min(count, len(rest)), replace=False)
+        pick.sort()
+        positions, rotations = _fk_rest(skeleton)
+        starts = body.bone_starts(positions, rotations)[dominant[pick]]
+        local = rest[pick] - starts
+        bones = dominant[pick].astype(np.int64)
+        lengths = skeleton.lengths[bones]
+        directions = skeleton.directions[bones]
+        dot = np.einsum("vi,vi->v", local, directions)
+        along = np.where(lengths > 1e-9, dot / np.maximum(lengths, 1e-9), 0.0)
+        across = local - np.where(lengths[:, None] > 1e-9, dot[:, None] * directions, 0.0)
+        return cls(bones, along, across, normals[pick])
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals ``(V, 3)`` of a triangle mesh."""
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    face = np.cross(b - a, c - a)
+    out = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(out, faces[:, k], face)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
 
 
 def _fk_rest(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
@@ -246,26 +287,37 @@ class DepthFitSettings:
     the first frame (``init_headings`` of them); the ``*_std`` are each term's scale (a residual
     of one std costs 1/2); ``calibration_frames``: frames over which bone lengths are fitted."""
 
+    model: str = "surface"
+    surface_points: int = 1500
     points: int = 300
     iterations: int = 5
+    lm_tries: int = 3
     init_iterations: int = 15
+    coarse_iterations: int = 6
     init_headings: int = 8
     facing_preference: float = 0.3
     data_std: float = 0.015
+    data_weight: float = 100.0
     huber: float = 0.03
     outlier: float = 0.2
-    silhouette_std: float = 0.03
+    silhouette_std: float = 0.04
     free_space_std: float = 0.02
-    free_space_margin: float = 0.03
+    free_space_margin: float = 0.05
     samples_per_capsule: int = 4
+    surface_samples: int = 250
     temporal_angle_std: float = 0.25
     temporal_root_std: float = 0.08
     limit_std: float = 0.05
-    rest_std: float = 1.2
+    limit_slack: float = 0.15
+    rest_std: float = 2.0
+    spine_rest_std: float = 0.6
     length_std: float = 0.08
     calibration_frames: int = 45
     fit_lengths: bool = True
     max_failures: int = 5
+    max_rms: float = 0.07
+    hypotheses: int = 3
+    hypothesis_frames: int = 8
 
 
 @dataclass(frozen=True)
@@ -298,7 +350,14 @@ class _State:
     calibrated_frames: int = 0
     failures: int = 0
     frame: int = 0
-    history: list = field(default_factory=list)
+    score: float = 0.0
+
+
+def _copy_state(state: _State) -> _State:
+    return replace(state, dofs=None if state.dofs is None else state.dofs.copy(),
+                   velocity=None if state.velocity is None else state.velocity.copy(),
+                   scales=None if state.scales is None else state.scales.copy(),
+                   scale_sum=None if state.scale_sum is None else np.array(state.scale_sum, dtype=float))
 
 
 class DepthFitter:
@@ -314,7 +373,9 @@ class DepthFitter:
                  pose_term: PoseTerm | None = None, lengths: np.ndarray | None = None):
         self.template = template
         self.settings = settings or DepthFitSettings()
-        self.capsules = CapsuleBody.from_body(body or Body.from_skeleton(template))
+        body = body or Body.from_skeleton(template)
+        self.capsules = CapsuleBody.from_body(body)
+        self.surface = SurfaceModel.from_body(body, self.settings.surface_points)
         self.kinematics = Kinematics(template)
         self.pose_term = pose_term
         s = template
@@ -338,10 +399,17 @@ class DepthFitter:
         self._translation_axes = np.array(["xyz".index(s.channels[c][1][1]) for c in self.active
                                            if s.channels[c][1][0] == "t"])
         self.state = _State()
+        self._hypotheses: list[_State] | None = None
+        self._hypothesis_frames = 0
         self._rng = np.random.default_rng(0)
         limits = template.limits[self.active]
         self._low, self._high = limits[:, 0], limits[:, 1]
         self._is_angle = np.array([s.channels[c][1][0] == "r" for c in self.active])
+        stiff = {s.index(n) for n in ("lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head",
+                                      "lclavicle", "rclavicle")}
+        self._rest_std = np.array([np.inf if j == 0 else (self.settings.spine_rest_std if j in stiff
+                                                          else self.settings.rest_std)
+                                   for j in (s.channels[c][0] for c in self.active)])
 
     # -------------------------------------------------------------- lengths
 
@@ -432,6 +500,9 @@ class DepthFitter:
         radii = self.capsules.radii * girth
         rows, jacs = [], []
 
+        if self.settings.model == "surface":
+            return self._surface_residuals(x, ctx, with_jacobian, dofs, lengths, girth, calibrate,
+                                           positions, rotations, axes, pivots)
         # data: point to nearest capsule surface
         points = ctx["points"]
         e0, e1 = ends[:, 0], ends[:, 1]
@@ -450,7 +521,7 @@ class DepthFitter:
         a = np.abs(r)
         weight = np.where(a < st.huber, 1.0, st.huber / np.maximum(a, 1e-9))
         weight = np.where(a > st.outlier, weight * 0.05, weight)
-        scale = np.sqrt(weight / len(points)) / st.data_std
+        scale = np.sqrt(weight * st.data_weight / len(points)) / st.data_std
         rows.append(r * scale)
         if with_jacobian:
             cap = nearest
@@ -499,14 +570,14 @@ class DepthFitter:
             ay = (iy - intr.cy) / intr.fy
             rx = cam[sel_sil, 0] - ax * cam[sel_sil, 2]
             ry = cam[sel_sil, 1] - ay * cam[sel_sil, 2]
-            s = 1.0 / (st.silhouette_std * np.sqrt(n_samples))
+            s = np.sqrt(st.data_weight / n_samples) / st.silhouette_std
             res = np.concatenate([rx, ry])
             a = np.abs(res)
             hw = np.sqrt(np.where(a < 0.05, 1.0, 0.05 / np.maximum(a, 1e-9)))
             rows.append(res * s * hw)
         if len(sel_free):
             res = (cam[sel_free, 2] - observed[sel_free] + st.free_space_margin)
-            s = 1.0 / (st.free_space_std * np.sqrt(n_samples))
+            s = np.sqrt(st.data_weight / n_samples) / st.free_space_std
             rows.append(res * s)
         if with_jacobian and (len(sel_sil) or len(sel_free)):
             sel = np.concatenate([sel_sil, sel_free])
@@ -523,14 +594,114 @@ class DepthFitter:
             dcam = np.einsum("npi,ij->npj", dq, R)  # d(camera coords)
             n_sil = len(sel_sil)
             if n_sil:
-                s = 1.0 / (st.silhouette_std * np.sqrt(n_samples))
+                s = np.sqrt(st.data_weight / n_samples) / st.silhouette_std
                 jx = dcam[:n_sil, :, 0] - ax[:, None] * dcam[:n_sil, :, 2]
                 jy = dcam[:n_sil, :, 1] - ay[:, None] * dcam[:n_sil, :, 2]
                 jacs.append(np.concatenate([jx, jy]) * (s * hw)[:, None])
             if len(sel_free):
-                s = 1.0 / (st.free_space_std * np.sqrt(n_samples))
+                s = np.sqrt(st.data_weight / n_samples) / st.free_space_std
                 jacs.append(dcam[n_sil:, :, 2] * s)
 
+        return self._regularisers(x, ctx, with_jacobian, dofs, calibrate, rows, jacs)
+
+    def _surface_residuals(self, x, ctx, with_jacobian, dofs, lengths, girth, calibrate, positions, rotations,
+                           axes, pivots):
+        """The data, free-space and silhouette terms on the body surface (``SurfaceModel``):
+        point-to-plane distances from each observed point to its nearest camera-facing vertex."""
+        from scipy.spatial import cKDTree
+
+        st = self.settings
+        sm = self.surface
+        bones = sm.bones
+        parents = self.template.parents[bones]
+        starts = np.where((parents >= 0)[:, None], positions[np.maximum(parents, 0)], positions[0])
+        R = rotations[bones]
+        across_rot = np.einsum("vij,vj->vi", R, sm.across)
+        local_along = (sm.along * lengths[bones])[:, None] * np.einsum("vij,vj->vi", R, self.template.directions[bones])
+        verts = starts + local_along + girth * across_rot
+        normals = np.einsum("vij,vj->vi", R, sm.normals)
+        view = verts - ctx["camera_world"]
+        facing = np.flatnonzero(np.einsum("vi,vi->v", normals, view) < 0)
+        rows, jacs = [], []
+        points = ctx["points"]
+        if len(facing) < 10:
+            facing = np.arange(len(verts))
+        tree = cKDTree(verts[facing])
+        dist, nearest = tree.query(points)
+        v = facing[nearest]
+        n = normals[v]
+        diff = points - verts[v]
+        plane = np.einsum("ni,ni->n", diff, n)
+        ctx["last_rms"] = float(np.sqrt(np.mean(np.minimum(dist * dist, st.outlier**2))))
+        a = np.abs(dist)
+        weight = np.where(a < st.huber, 1.0, st.huber / np.maximum(a, 1e-9))
+        weight = np.where(a > st.outlier, weight * 0.05, weight)
+        scale = np.sqrt(weight * st.data_weight / len(points)) / st.data_std
+        tangent = 0.3  # a little point-to-point keeps sliding along flat patches in check
+        rows.append(plane * scale)
+        rows.append((diff * (tangent * scale)[:, None]).ravel())
+        if with_jacobian:
+            dq = self._point_jacobian(verts[v], bones[v], sm.along[v], across_rot[v], positions, rotations, axes,
+                                      pivots, lengths, calibrate)
+            if calibrate:
+                dq[:, -1, :] = across_rot[v]
+            jacs.append(-np.einsum("npi,ni->np", dq, n) * scale[:, None])
+            jacs.append((-np.swapaxes(dq, 1, 2) * (tangent * scale)[:, None, None]).reshape(-1, dq.shape[1]))
+
+        # free space and silhouette on a subsample of the facing vertices
+        # away from the silhouette's grazing rim, where depth readings are missing or mixed
+        cosine = -np.einsum("vi,vi->v", normals[facing], view[facing]) / np.linalg.norm(view[facing], axis=1)
+        frontal = facing[cosine > 0.35]
+        samples = frontal[:: max(1, len(frontal) // st.surface_samples)]
+        front = verts[samples]
+        Rw, tvec = ctx["world_from_camera"][:, :3], ctx["world_from_camera"][:, 3]
+        cam = (front - tvec) @ Rw
+        intr = ctx["intrinsics"]
+        z = np.maximum(cam[:, 2], 1e-3)
+        u = intr.fx * cam[:, 0] / z + intr.cx
+        vv = intr.fy * cam[:, 1] / z + intr.cy
+        ui, vi = np.rint(u).astype(int), np.rint(vv).astype(int)
+        inside_image = (ui >= 0) & (ui < intr.width) & (vi >= 0) & (vi < intr.height) & (cam[:, 2] > 0.1)
+        ui_c, vi_c = np.clip(ui, 0, intr.width - 1), np.clip(vi, 0, intr.height - 1)
+        in_mask = ctx["mask_dilated"][vi_c, ui_c] & inside_image
+        observed = ctx["depth"][vi_c, ui_c]
+        sel_sil = np.flatnonzero(inside_image & ~in_mask)
+        with np.errstate(invalid="ignore"):
+            sel_free = np.flatnonzero(in_mask & np.isfinite(observed) & (cam[:, 2] < observed - st.free_space_margin))
+        n_samples = max(len(front), 1)
+        s_sil = np.sqrt(st.data_weight / n_samples) / st.silhouette_std
+        s_free = np.sqrt(st.data_weight / n_samples) / st.free_space_std
+        if len(sel_sil):
+            iy = ctx["nearest_rows"][vi_c[sel_sil], ui_c[sel_sil]]
+            ix = ctx["nearest_cols"][vi_c[sel_sil], ui_c[sel_sil]]
+            ax = (ix - intr.cx) / intr.fx
+            ay = (iy - intr.cy) / intr.fy
+            res = np.concatenate([cam[sel_sil, 0] - ax * cam[sel_sil, 2], cam[sel_sil, 1] - ay * cam[sel_sil, 2]])
+            hw = np.sqrt(np.where(np.abs(res) < 0.05, 1.0, 0.05 / np.maximum(np.abs(res), 1e-9)))
+            rows.append(res * s_sil * hw)
+        if len(sel_free):
+            res_free = cam[sel_free, 2] - observed[sel_free] + st.free_space_margin
+            fw = np.sqrt(np.where(np.abs(res_free) < 0.05, 1.0, 0.05 / np.maximum(np.abs(res_free), 1e-9)))
+            rows.append(res_free * s_free * fw)
+        if with_jacobian and (len(sel_sil) or len(sel_free)):
+            sel = samples[np.concatenate([sel_sil, sel_free])]
+            dq = self._point_jacobian(verts[sel], bones[sel], sm.along[sel], across_rot[sel], positions, rotations,
+                                      axes, pivots, lengths, calibrate)
+            if calibrate:
+                dq[:, -1, :] = across_rot[sel]
+            dcam = np.einsum("npi,ij->npj", dq, Rw)
+            k = len(sel_sil)
+            if k:
+                jx = dcam[:k, :, 0] - ax[:, None] * dcam[:k, :, 2]
+                jy = dcam[:k, :, 1] - ay[:, None] * dcam[:k, :, 2]
+                jacs.append(np.concatenate([jx, jy]) * (s_sil * hw)[:, None])
+            if len(sel_free):
+                jacs.append(dcam[k:, :, 2] * (s_free * fw)[:, None])
+        return self._regularisers(x, ctx, with_jacobian, dofs, calibrate, rows, jacs)
+
+    def _regularisers(self, x, ctx, with_jacobian, dofs, calibrate, rows, jacs):
+        st = self.settings
+        A = len(self.active)
         # temporal, limits, rest pose, lengths
         P = len(x)
         eye = np.eye(P)
@@ -540,13 +711,12 @@ class DepthFitter:
             rows.append((x[:A] - prediction) / std)
             jacs.append(eye[:A] / std[:, None])
         angles = x[:A]
-        excess = angles - np.clip(angles, self._low, self._high)
+        excess = angles - np.clip(angles, self._low - st.limit_slack, self._high + st.limit_slack)
         rows.append(excess / st.limit_std)
         jacs.append(eye[:A] * ((excess != 0) / st.limit_std)[:, None])
-        rest = self._is_angle.copy()
-        rest[:6] = False  # root rotation is free
-        rows.append(np.where(rest, angles, 0.0) / st.rest_std)
-        jacs.append(eye[:A] * (rest / st.rest_std)[:, None])
+        rest = self._rest_std  # the root's rotation is free; spine, neck and clavicles stay near rest
+        rows.append(angles / rest)
+        jacs.append(eye[:A] / rest[:, None])
         if calibrate:
             ref = ctx["scale_reference"]
             rows.append((x[A:] - ref) / st.length_std)
@@ -568,31 +738,32 @@ class DepthFitter:
                                    for j in jacs])
         return residual, jacobian
 
-    def _solve(self, x, ctx, iterations):
-        """Levenberg-Marquardt: a candidate step is scored without its Jacobian, which is
-        computed only for accepted steps."""
+    def _solve(self, x, ctx, iterations, free=None):
+        """Levenberg-Marquardt over the parameters ``x``; ``free`` (bool per parameter) freezes
+        the others. Each candidate is evaluated with its Jacobian (steps are rarely rejected)."""
         r, J = self._residuals(x, ctx)
         cost = float(r @ r)
         mu = 1e-3
         for _ in range(iterations):
+            if free is not None:
+                J = J * free[None, :]
             H = J.T @ J
             g = J.T @ r
             damping = np.diag(H) + 1e-6
-            for _ in range(3):
+            for _ in range(self.settings.lm_tries):
                 step = np.linalg.solve(H + mu * np.diag(damping), -g)
                 candidate = x + step
-                r_new, _ = self._residuals(candidate, ctx, with_jacobian=False)
+                r_new, J_new = self._residuals(candidate, ctx)
                 cost_new = float(r_new @ r_new)
                 if cost_new < cost:
                     break
                 mu *= 10.0
             else:
                 break
-            x, cost = candidate, cost_new
+            x, r, J, cost = candidate, r_new, J_new, cost_new
             mu = max(mu / 3.0, 1e-6)
             if np.max(np.abs(step)) < 2e-3:
                 break
-            r, J = self._residuals(x, ctx)
         self._residuals(x, ctx, with_jacobian=False)  # leaves the data rms of x in ctx
         return x, cost
 
@@ -614,9 +785,25 @@ class DepthFitter:
             "nearest_rows": nearest_rows, "nearest_cols": nearest_cols,
         }
 
+    def _a_pose(self) -> np.ndarray:
+        """Dofs of a relaxed stance: arms 70 degrees down from the CMU T-pose, the rest at zero."""
+        from videomocap.rotations import axis_rotation
+        from videomocap.skeleton import dofs_from_global_rotations
+
+        s = self.template
+        rotations = np.tile(np.eye(3), (s.n_joints, 1, 1))
+        for side, sign in (("l", -1.0), ("r", 1.0)):
+            down = axis_rotation("Z", sign * np.radians(70.0))
+            for name in ("humerus", "radius", "wrist", "hand", "fingers", "thumb"):
+                rotations[s.index(side + name)] = down
+        dofs = dofs_from_global_rotations(s, rotations, s.root_position)
+        keep = np.zeros(s.n_dofs, dtype=bool)
+        keep[self.active] = True
+        return np.where(keep, dofs, 0.0)
+
     def _initial_dofs(self, ctx, scale):
         s = self.template
-        dofs = np.zeros(s.n_dofs)
+        dofs = self._a_pose()
         points = ctx["points"]
         centre = np.median(points, axis=0)
         to_camera = ctx["camera_world"] - centre
@@ -634,63 +821,124 @@ class DepthFitter:
 
     def fit(self, seg: Segmentation, intrinsics, depth: np.ndarray) -> FitResult:
         """Fit the frame whose person is ``seg`` (from ``PersonSegmenter.segment``) in ``depth
-        (H, W)`` metres, seen with ``intrinsics``; returns the frame's ``FitResult``."""
-        st = self.state
+        (H, W)`` metres, seen with ``intrinsics``; returns the frame's ``FitResult``.
+
+        A new track starts from ``init_headings`` headings; the ``hypotheses`` best are tracked
+        side by side for ``hypothesis_frames`` frames and the one with the lowest summed cost is
+        kept (front/back and left/right confusions show over a few frames, not in one).
+        """
         settings = self.settings
-        st.frame += 1
         s = self.template
         if not seg.found or len(seg.points) < 100:
+            st = self.state
             st.failures += 1
             if st.failures > settings.max_failures:
                 st.dofs = None
+                self._hypotheses = None
             dofs = st.dofs if st.dofs is not None else np.zeros(s.n_dofs)
             return FitResult(dofs.copy(), np.inf, np.inf, int(len(seg.points)), False)
         ctx = self._context(seg, intrinsics, depth)
         ctx["floor"] = seg.floor is not None
-        calibrate = self.calibrating
-        ctx["calibrate"] = calibrate
+        st = self.state
         if st.scales is None:
             height = self._stature(ctx) if seg.floor is not None else None
             ratio = float(np.clip(height / self.capsules.stature, 0.85, 1.2)) if height else 1.0
             st.scales = np.full(len(self.group_names), ratio)
+        if st.dofs is None:
+            self._prepare(ctx)
+            candidates = self._initialise(ctx)[: max(1, settings.hypotheses)]
+            states = []
+            for x, cost, rms in candidates:
+                self.state = _copy_state(st)
+                result = self._update(ctx, x, rms)
+                self.state.score = cost
+                states.append((self.state, result))
+            self._hypotheses = [h for h, _ in states] if len(states) > 1 else None
+            self._hypothesis_frames = 1
+            self.state = states[0][0]
+            return states[0][1]
+        if self._hypotheses:
+            results = []
+            for hypothesis in self._hypotheses:
+                self.state = hypothesis
+                if hypothesis.dofs is None:
+                    hypothesis.score = np.inf
+                    results.append(None)
+                    continue
+                self._prepare(ctx)
+                x, cost, rms = self._track(ctx)
+                hypothesis.score += cost
+                results.append(self._update(ctx, x, rms))
+            best = int(np.argmin([h.score for h in self._hypotheses]))
+            self.state = self._hypotheses[best]
+            self._hypothesis_frames += 1
+            if self._hypothesis_frames >= settings.hypothesis_frames:
+                self._hypotheses = None
+            if results[best] is None:
+                return FitResult(np.zeros(s.n_dofs), np.inf, np.inf, int(len(ctx["points"])), False)
+            return results[best]
+        self._prepare(ctx)
+        x, cost, rms = self._track(ctx)
+        return self._update(ctx, x, rms)
+
+    def _prepare(self, ctx) -> None:
+        st = self.state
+        ctx["calibrate"] = self.calibrating
         ctx["scale_reference"] = np.r_[st.scales, st.girth]
         ctx["girth"] = self._girth()
         ctx["lengths"] = self.lengths()
+        ctx["extra"] = np.r_[st.scales, st.girth] if ctx["calibrate"] else np.zeros(0)
+
+    def _initialise(self, ctx) -> list:
+        """Solutions from every start heading, best first: ``[(x, biased cost, rms)]``."""
+        settings = self.settings
+        s = self.template
+        st = self.state
+        base, heading = self._initial_dofs(ctx, float(np.mean(st.scales)))
+        ctx["base"] = base
+        ctx["prediction"] = None
+        ry = s.channels.index((0, "ry"))
+        out = []
+        for k in range(settings.init_headings):
+            start = base.copy()
+            start[ry] = heading + 2 * np.pi * k / settings.init_headings
+            x = np.r_[start[self.active], ctx["extra"]]
+            # coarse to fine: the root and spine first, then every joint
+            if settings.coarse_iterations:
+                x, _ = self._solve(x, ctx, settings.coarse_iterations, free=self._coarse_free(len(x)))
+            x, cost = self._solve(x, ctx, settings.init_iterations)
+            # front and back fit depth almost equally well: prefer facing the sensor (how
+            # people start a Kinect take) unless another heading fits clearly better
+            turn = 2 * np.pi * k / settings.init_headings
+            cost *= 1.0 + settings.facing_preference * (1.0 - np.cos(turn)) / 2.0
+            out.append((x, cost, ctx["last_rms"]))
+        st.velocity = np.zeros(len(self.active))
+        return sorted(out, key=lambda item: item[1])
+
+    def _track(self, ctx):
+        st = self.state
+        ctx["base"] = st.dofs.copy()
+        prediction = st.dofs[self.active] + 0.5 * st.velocity
+        ctx["prediction"] = prediction
+        ctx["temporal_scale"] = 1.0
+        x, cost = self._solve(np.r_[prediction, ctx["extra"]], ctx, self.settings.iterations)
+        return x, cost, ctx["last_rms"]
+
+    def _update(self, ctx, x, rms) -> FitResult:
+        """Take the solution ``x`` into the track's state; the frame's ``FitResult``."""
+        st = self.state
+        settings = self.settings
         A = len(self.active)
-        extra = np.r_[st.scales, st.girth] if calibrate else np.zeros(0)
-        if st.dofs is None:
-            base, heading = self._initial_dofs(ctx, float(np.mean(st.scales)))
-            ctx["base"] = base
-            ctx["prediction"] = None
-            best = None
-            ry = s.channels.index((0, "ry"))
-            for k in range(settings.init_headings):
-                start = base.copy()
-                start[ry] = heading + 2 * np.pi * k / settings.init_headings
-                x0 = np.r_[start[self.active], extra]
-                x, cost = self._solve(x0, ctx, settings.init_iterations)
-                # front and back fit depth almost equally well: prefer facing the sensor (how
-                # people start a Kinect take) unless another heading fits clearly better
-                turn = 2 * np.pi * k / settings.init_headings
-                cost *= 1.0 + settings.facing_preference * (1.0 - np.cos(turn)) / 2.0
-                if best is None or cost < best[1]:
-                    best = (x, cost, ctx["last_rms"])
-            x, cost, rms = best
-            st.velocity = np.zeros(A)
-        else:
-            ctx["base"] = st.dofs.copy()
-            prediction = st.dofs[self.active] + 0.5 * st.velocity
-            ctx["prediction"] = prediction
-            ctx["temporal_scale"] = 1.0
-            x0 = np.r_[prediction, extra]
-            x, cost = self._solve(x0, ctx, settings.iterations)
-            rms = ctx["last_rms"]
+        calibrate = ctx["calibrate"]
+        st.frame += 1
         dofs = ctx["base"].copy()
         dofs[self.active] = x[:A]
-        fitted = rms < 0.06
+        fitted = rms < settings.max_rms
         if fitted:
-            if st.dofs is not None:
+            if st.dofs is not None and st.velocity is not None:
                 st.velocity = dofs[self.active] - st.dofs[self.active]
+            else:
+                st.velocity = np.zeros(A)
             st.dofs = dofs
             st.failures = 0
             if calibrate:
@@ -706,9 +954,14 @@ class DepthFitter:
         else:
             st.failures += 1
             st.dofs = None if st.failures > settings.max_failures else dofs
-            if st.dofs is not None:
-                st.velocity = np.zeros(A)
+            st.velocity = np.zeros(A)
         return FitResult(dofs, float(rms * rms), float(rms), int(len(ctx["points"])), bool(fitted))
+
+    def _coarse_free(self, n: int) -> np.ndarray:
+        torso = {self.template.index(name) for name in ("root", "lowerback", "upperback", "thorax")}
+        free = np.zeros(n, dtype=bool)
+        free[: len(self.active)] = [self.template.channels[c][0] in torso for c in self.active]
+        return free
 
     def _stature(self, ctx) -> float | None:
         heights = ctx["points"][:, 1]

@@ -63,7 +63,9 @@ class FitSettings:
     ``temporal_std`` per frame at 30 fps (radians; ``translation_std`` metres); ``limit_std``
     radians; ``contact_std`` metres; ``iterations`` per tracked frame, ``search_iterations`` per
     heading hypothesis; ``repair_swaps`` relabels left/right pairs against the prediction;
-    ``restart_iterations`` of the second start per tracked frame (0: none); ``rest_std``
+    ``restart_iterations`` of the second start, tried every ``restart_every`` tracked frames
+    (``LIVE_SETTINGS``: fewer, for real time); ``flip_iterations`` per kinematic flip of each
+    upper arm and thigh, tried every ``flip_every`` frames; ``rest_std``
     radians, a weak pull of the joint angles to the rest pose;
     ``lost_error`` median robust error (in ``pixel_std``) that counts as lost.
     """
@@ -83,8 +85,16 @@ class FitSettings:
     search_iterations: int = 20
     search_headings: int = 8
     restart_iterations: int = 8
+    restart_every: int = 1
+    flip_iterations: int = 6
+    flip_every: int = 1
     repair_swaps: bool = True
     lost_error: float = 4.0
+
+
+# Live capture: fewer iterations and a restart every 8th frame (the cost per frame is ~6
+# landmark evaluations instead of ~25).
+LIVE_SETTINGS = FitSettings(iterations=3, restart_every=8, flip_every=8)
 
 
 @dataclass
@@ -200,6 +210,13 @@ class MonocularFitter:
         self._neutral = neutral_dofs(self.skeleton)
         self._neutral_params = np.linalg.lstsq(self.A, self._neutral, rcond=None)[0]
         self._root_params = np.flatnonzero(np.any(self.A[self.root_columns] != 0, axis=0))
+        self._flip_bones = []  # (bone, its three parameters in channel order)
+        for bone in ("lhumerus", "rhumerus", "lfemur", "rfemur"):
+            if bone in self.skeleton.names:
+                j = self.skeleton.index(bone)
+                columns = [c for c, (jj, ch) in enumerate(self.skeleton.channels) if jj == j and ch[0] == "r"]
+                if len(columns) == 3:
+                    self._flip_bones.append((bone, [int(np.flatnonzero(self.A[c])[0]) for c in columns]))
         # the root's rotation is stepped in world-axis increments (exp(delta) R), not in its Euler
         # angles: facing sideways puts CMU's XYZ root at gimbal lock
         order = self.skeleton.root_rotation_order
@@ -215,6 +232,7 @@ class MonocularFitter:
         """Forget the track: the next frame starts with a heading search."""
         self._x: np.ndarray | None = None
         self._x_previous: np.ndarray | None = None
+        self._frames_tracked = 0
 
     def set_floor(self, normal: np.ndarray, offset: float) -> None:
         self.floor = (np.asarray(normal, dtype=np.float64), float(offset))
@@ -258,7 +276,8 @@ class MonocularFitter:
             if s.repair_swaps:
                 kp, swapped = self._unswap(kp, prediction, sigma)
             x, err = self._solve(prediction, kp, sigma, prediction, s.iterations, contacts, checked=False)
-            if s.restart_iterations:
+            self._frames_tracked += 1
+            if s.restart_iterations and self._frames_tracked % s.restart_every == 0:
                 # a second start from the neutral pose at the tracked root, kept when it explains
                 # the frame better under the prior: tracking alone drifts into depth-flipped limbs
                 start = self._neutral_params.copy()
@@ -266,6 +285,8 @@ class MonocularFitter:
                 x2, err2 = self._solve(start, kp, sigma, None, s.restart_iterations, contacts)
                 if self._cost(x2, kp, sigma, contacts) < self._cost(x, kp, sigma, contacts):
                     x, err = x2, err2
+            if s.flip_iterations and self._frames_tracked % s.flip_every == 0:
+                x, err = self._try_flips(x, err, kp, sigma, contacts)
             if err > s.lost_error:
                 x2, err2 = self._search(kp, sigma)
                 if err2 < err:
@@ -428,6 +449,43 @@ class MonocularFitter:
                 break
         err = self._reprojection_error(x, kp, sigma)
         return x, err
+
+    def _try_flips(self, x: np.ndarray, err: float, kp: np.ndarray, sigma: float, contacts) -> tuple[np.ndarray, float]:
+        """Kinematic flips (Sminchisescu & Triggs): each upper arm and thigh mirrored in depth
+        about the plane through its joint facing the camera (the same image, the other 3D),
+        refined, and kept when the frame's objective (reprojection + prior) prefers it."""
+        from videomocap.skeleton import fk
+
+        best, best_err, best_cost = x, err, self._cost(x, kp, sigma, contacts)
+        for bone, params in self._flip_bones:
+            dofs = self.A @ x
+            positions, rotations = fk(self.skeleton, dofs)
+            j = self.skeleton.index(bone)
+            parent = int(self.skeleton.parents[j])
+            start = positions[parent]
+            d = positions[j] - start
+            d /= max(np.linalg.norm(d), 1e-9)
+            ray = CAMERA_FROM_WORLD.T @ np.array([0.0, 0.0, 1.0])  # world direction of the optical axis
+            toward = start / max(np.linalg.norm(start), 1e-9)
+            view = toward if np.isfinite(toward).all() else ray
+            mirrored = d - 2.0 * (d @ view) * view
+            axis = np.cross(d, mirrored)
+            if np.linalg.norm(axis) < 1e-3:
+                continue
+            from videomocap.rotations import axis_angle_to_matrix, matrix_to_euler
+
+            angle = np.arccos(np.clip(d @ mirrored, -1.0, 1.0))
+            turn = axis_angle_to_matrix(axis / np.linalg.norm(axis) * angle)
+            local = rotations[parent].T @ turn @ rotations[j]
+            c = self.skeleton.axes[j]
+            order = "".join(ch[1] for jj, ch in self.skeleton.channels if jj == j).upper()
+            candidate = x.copy()
+            candidate[params] = matrix_to_euler(c.T @ local @ c, order)
+            refined, refined_err = self._solve(candidate, kp, sigma, None, self.settings.flip_iterations, contacts)
+            cost = self._cost(refined, kp, sigma, contacts)
+            if cost < best_cost:
+                best, best_err, best_cost = refined, refined_err, cost
+        return best, best_err
 
     def _root_matrix(self, x: np.ndarray) -> np.ndarray:
         """The root's world rotation ``R_0 = C_0 M_0 C_0^T`` for parameters ``x``."""

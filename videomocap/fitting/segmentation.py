@@ -114,25 +114,32 @@ class BackgroundModel:
 
     ``update(depth, person)`` learns from pixels outside ``person`` (a further surface replaces a
     nearer one: something moved away); ``is_background(depth)`` marks pixels within
-    ``tolerance + 0.01 z`` metres of a known background depth.
+    ``tolerance + 0.01 z`` metres of a known background depth, never-seen pixels taking the
+    depth of a source pixel at most ``fill_pixels`` away.
     """
 
-    def __init__(self, shape: tuple[int, int], tolerance: float = 0.06):
+    def __init__(self, shape: tuple[int, int], tolerance: float = 0.06, fill_pixels: float = 6.0):
         self.depth = np.full(shape, np.nan, dtype=np.float32)
         self.tolerance = float(tolerance)
+        self.fill_pixels = float(fill_pixels)
         self._filled: np.ndarray | None = None
         self._updates = 0
+        self.source = np.zeros(shape, dtype=bool)  # pixels whose depth may fill never-seen ones
 
     def filled(self) -> np.ndarray:
         """The background with never-seen pixels (where the person has always been) given the
         nearest seen background depth, so the surface a person uncovers is background too."""
         if self._filled is None or self._updates % 5 == 0:
-            known = np.isfinite(self.depth)
+            known = np.isfinite(self.depth) & self.source
             if known.all() or not known.any():
-                self._filled = self.depth
+                self._filled = self.depth.copy()
             else:
-                _, (rows, cols) = ndimage.distance_transform_edt(~known, return_indices=True)
-                self._filled = self.depth[rows, cols]
+                distance, (rows, cols) = ndimage.distance_transform_edt(~known, return_indices=True)
+                # only a few pixels in: a far source (a side wall) says nothing about what is
+                # behind the person
+                near = distance <= self.fill_pixels
+                self._filled = np.where(np.isfinite(self.depth), self.depth,
+                                        np.where(near, self.depth[rows, cols], np.nan))
         return self._filled
 
     def is_background(self, depth: np.ndarray) -> np.ndarray:
@@ -140,7 +147,9 @@ class BackgroundModel:
         with np.errstate(invalid="ignore"):
             return np.abs(depth - background) < self.tolerance + 0.01 * depth
 
-    def update(self, depth: np.ndarray, person: np.ndarray) -> None:
+    def update(self, depth: np.ndarray, person: np.ndarray, low: np.ndarray | None = None) -> None:
+        """Learn from ``depth`` outside ``person``; ``low`` marks pixels (near the floor) whose
+        depth must not fill never-seen pixels (the floor at the feet is the person's depth)."""
         seen = np.isfinite(depth) & ~person
         known = np.isfinite(self.depth)
         with np.errstate(invalid="ignore"):
@@ -148,6 +157,8 @@ class BackgroundModel:
             blend = seen & known & (np.abs(depth - self.depth) <= self.tolerance)
         self.depth[replace] = depth[replace]
         self.depth[blend] = 0.8 * self.depth[blend] + 0.2 * depth[blend]
+        learned = replace | blend
+        self.source[learned] = True if low is None else ~low[learned]
         self._updates += 1
         if replace.any() and self._updates % 5 != 0:
             self._filled = None
@@ -243,20 +254,22 @@ class PersonSegmenter:
                 R, t = self.transform[:, :3], self.transform[:, 3]
                 wx = depth * (R[0, 0] * fx[None, :] + R[0, 1] * fy[:, None] + R[0, 2]) + t[0] - self.centre[0]
                 wz = depth * (R[2, 0] * fx[None, :] + R[2, 1] * fy[:, None] + R[2, 2]) + t[2] - self.centre[2]
+                person_depth = float(np.median(points[:, 2]))
                 with np.errstate(invalid="ignore"):
-                    protect = (np.hypot(wx, wz) < self.radius + 0.3) & ~self._floor_only(depth)
+                    protect = (np.hypot(wx, wz) < self.radius + 0.2) & (np.abs(depth - person_depth) < 0.4)
                 protect |= ndimage.binary_dilation(mask, iterations=4)
-            self.background.update(depth, protect)
+            # near the floor, depth (at the feet: the person's own) must not fill never-seen pixels
+            self.background.update(depth, protect, low=self._near_floor(depth, 0.3))
         return Segmentation(mask, points, pixels, self.floor, self.transform.copy(), found)
 
-    def _floor_only(self, depth: np.ndarray) -> np.ndarray:
+    def _near_floor(self, depth: np.ndarray, height_m: float) -> np.ndarray:
         if self.floor is None:
             return np.zeros(depth.shape, dtype=bool)
         fx, fy = pixel_rays(self.intrinsics)
         n, d = self.floor.normal, self.floor.offset
         height = depth * (n[0] * fx[None, :] + n[1] * fy[:, None] + n[2]) + d
         with np.errstate(invalid="ignore"):
-            return height <= self.floor_tolerance
+            return height <= height_m
 
     def _floor_or_background(self, depth: np.ndarray) -> np.ndarray:
         out = np.zeros(depth.shape, dtype=bool)
