@@ -256,13 +256,20 @@ class OniFileSource(_OpenNI2Source):
         if info.damage is not None:
             self._temp_dir = tempfile.mkdtemp(prefix="videomocap-oni-")
             play = repair_oni(info, Path(self._temp_dir) / "repaired.oni")
-        try:
-            device = openni2.Device.open_file(os.fsencode(play))
-        except Exception as error:
-            if self._temp_dir:
-                shutil.rmtree(self._temp_dir, ignore_errors=True)
-            raise SourceError(f"{path}: libOpenNI2 cannot open the recording "
-                              f"({info.damage or error})") from error
+        # libOpenNI2 refused an intact file once in ~40 test runs (ONI_STATUS_ERROR, no
+        # message; not reproduced in 750 direct opens): try twice more before giving up.
+        for attempt in range(3):
+            try:
+                device = openni2.Device.open_file(os.fsencode(play))
+                break
+            except Exception as error:
+                if attempt < 2:
+                    time.sleep(0.05)
+                    continue
+                if self._temp_dir:
+                    shutil.rmtree(self._temp_dir, ignore_errors=True)
+                raise SourceError(f"{path}: libOpenNI2 cannot open the recording "
+                                  f"({info.damage or error})") from error
         try:
             device.playback.set_speed(-1.0)  # one frame per read: sequential, no drops
             # Repeat on, although frames are read only once (the plan above counts them):
