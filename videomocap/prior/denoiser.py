@@ -190,6 +190,10 @@ def _noise_var(features: np.ndarray, weights: np.ndarray, groups: _Groups) -> np
     shared = np.nanmedian(pose) if np.isfinite(pose).any() else MIN_ANGLE_STD**2
     out[1:-1] = np.maximum(np.where(np.isfinite(pose), pose, shared), shared * 0.25)
     out[:-1] = np.maximum(np.nan_to_num(out[:-1], nan=shared), MIN_ANGLE_STD**2)
+    # The root's rotation too: left sharp while the legs' local rotations are smoothed, the
+    # legs' world motion would lose the compensation it has in the data (measured on train
+    # clips 16_15, 05_02, 127_07: IK jitter's acceleration error).
+    out[0] = max(out[0], 0.25 * shared)
     out[-1] = max(np.nan_to_num(out[-1], nan=MIN_POSITION_STD**2), MIN_POSITION_STD**2)
     return out
 
