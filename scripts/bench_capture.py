@@ -21,15 +21,18 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny matrices: threads only cost
 
 import numpy as np  # noqa: E402
 
 from videomocap.body import KEYPOINT_NAMES, Body, Shape, data_root  # noqa: E402
+from videomocap.capture import LIVE_LAG  # noqa: E402
 from videomocap.fitting import contacts  # noqa: E402
 from videomocap.fitting.monocular import (  # noqa: E402
     CAMERA_FROM_WORLD,
+    LIVE_SETTINGS,
     SWAP,
     MonocularFitter,
     fit_clip,
@@ -56,20 +59,47 @@ def synthetic_case(clip: str, seed: int, frames: int, fps: float = 30.0) -> dict
     camera = cameras.webcam(rng, landmarks.reshape(-1, 3).mean(0))
     for _ in range(60):  # back off until the whole clip is in view (as synth.clip_camera)
         pixels = camera.project(camera.to_camera(landmarks))
-        if (pixels[..., 0] > 10).all() and (pixels[..., 0] < 630).all() and (pixels[..., 1] > 10).all() \
-                and (pixels[..., 1] < 470).all():
+        if (
+            (pixels[..., 0] > 10).all()
+            and (pixels[..., 0] < 630).all()
+            and (pixels[..., 1] > 10).all()
+            and (pixels[..., 1] < 470).all()
+        ):
             break
         position = camera.position - camera.rotation[2] * 0.25
-        camera = cameras.Camera(640, 480, camera.fx, camera.fy, camera.cx, camera.cy, camera.rotation,
-                                -camera.rotation @ position, kind="webcam")
+        camera = cameras.Camera(
+            640,
+            480,
+            camera.fx,
+            camera.fy,
+            camera.cx,
+            camera.cy,
+            camera.rotation,
+            -camera.rotation @ position,
+            kind="webcam",
+        )
     pixels = camera.project(camera.to_camera(landmarks))
     joints = camera.to_camera(forward_kinematics(skeleton, dofs))
-    return {"skeleton": skeleton, "dofs": dofs, "camera": camera, "pixels": pixels, "joints_camera": joints,
-            "fps": motion.fps / step, "rng": rng}
+    return {
+        "skeleton": skeleton,
+        "dofs": dofs,
+        "camera": camera,
+        "pixels": pixels,
+        "joints_camera": joints,
+        "fps": motion.fps / step,
+        "rng": rng,
+    }
 
 
-def corrupt(pixels: np.ndarray, rng: np.random.Generator, *, noise: float = 0.015, drop: float = 0.05,
-            swap: float = 0.03, outlier: float = 0.01) -> np.ndarray:
+def corrupt(
+    pixels: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    noise: float = 0.015,
+    drop: float = 0.05,
+    swap: float = 0.03,
+    outlier: float = 0.01,
+) -> np.ndarray:
     """Detector-like keypoints ``(T, K, 3)`` from clean pixels ``(T, K, 2)``: Gaussian noise of
     ``noise`` x person height (half of it shared by a frame's points), ``drop`` of the points
     missing, confidences 0.4-1 falling with the error, ``swap`` of the frames with one limb pair
@@ -78,8 +108,9 @@ def corrupt(pixels: np.ndarray, rng: np.random.Generator, *, noise: float = 0.01
     height = np.array([person_height_px(np.c_[p, np.ones(K)], 0.0) for p in pixels])[:, None, None]
     error = rng.normal(0, noise, (T, K, 2)) * height + 0.5 * rng.normal(0, noise, (T, 1, 2)) * height
     out = np.concatenate([pixels + error, np.ones((T, K, 1))], axis=-1)
-    out[..., 2] = np.clip(1.0 - np.linalg.norm(error, axis=-1) / height[..., 0] * 10 + rng.normal(0, 0.1, (T, K)),
-                          0.4, 1.0)
+    out[..., 2] = np.clip(
+        1.0 - np.linalg.norm(error, axis=-1) / height[..., 0] * 10 + rng.normal(0, 0.1, (T, K)), 0.4, 1.0
+    )
     wild = rng.random((T, K)) < outlier
     direction = rng.normal(size=(T, K, 2))
     direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
@@ -92,8 +123,7 @@ def corrupt(pixels: np.ndarray, rng: np.random.Generator, *, noise: float = 0.01
     return out
 
 
-def evaluate(case: dict, fitted_camera_joints: np.ndarray, world_positions: np.ndarray, fps: float,
-             skeleton) -> dict:
+def evaluate(case: dict, fitted_camera_joints: np.ndarray, world_positions: np.ndarray, fps: float, skeleton) -> dict:
     idx_fit = [skeleton.index(n) for n in METRIC_JOINTS]
     idx_gt = [case["skeleton"].index(n) for n in METRIC_JOINTS]
     predicted, target = fitted_camera_joints[:, idx_fit], case["joints_camera"][:, idx_gt]
@@ -129,9 +159,14 @@ def run_live(case: dict, keypoints: np.ndarray, use_prior: bool) -> dict:
     cam = case["camera"]
     skeleton = bones.template_skeleton(1.70)
     prior = load_default() if use_prior else None
-    fitter = MonocularFitter(Body.from_skeleton(skeleton), (cam.fx, cam.fy, cam.cx, cam.cy), case["fps"],
-                             prior.bind(skeleton) if prior else None)
-    denoiser = OnlineDenoiser(skeleton, case["fps"], prior, lag=4) if prior else None
+    fitter = MonocularFitter(
+        Body.from_skeleton(skeleton),
+        (cam.fx, cam.fy, cam.cx, cam.cy),
+        case["fps"],
+        prior.bind(skeleton) if prior else None,
+        LIVE_SETTINGS,
+    )
+    denoiser = OnlineDenoiser(skeleton, case["fps"], prior, lag=LIVE_LAG) if prior else None
     out, latencies = [], []
     for t in range(len(keypoints)):
         start = time.perf_counter()
@@ -153,8 +188,60 @@ def run_live(case: dict, keypoints: np.ndarray, use_prior: bool) -> dict:
     steady = np.asarray(latencies[10:]) if len(latencies) > 20 else np.asarray(latencies)
     metrics["fit_ms_median"] = 1000 * float(np.median(steady))
     metrics["fit_ms_p95"] = 1000 * float(np.percentile(steady, 95))
-    metrics["lag_frames"] = 4 if denoiser is not None else 0
+    metrics["lag_frames"] = LIVE_LAG if denoiser is not None else 0
+    metrics["latency_ms"] = metrics["fit_ms_median"] + 1000 * metrics["lag_frames"] / case["fps"]
     return metrics
+
+
+def speed_on_sample(tmp: Path) -> dict:
+    """Whole-pipeline speed at 640x480 on the bundled sample (decode + fit + write; keypoints
+    from its file, so the keypoint model's time is not in it): offline and live frames/s."""
+    from videomocap.capture import capture
+
+    data = Path(__file__).resolve().parents[1] / "videomocap" / "data"
+    out = {}
+    for live in (False, True):
+        summary = capture(
+            data / "sample.mp4",
+            tmp / f"speed_{live}.amc",
+            keypoints_in=data / "sample.keypoints.json",
+            live=live,
+            progress=False,
+        )
+        out["live" if live else "offline"] = {
+            "frames": summary.frames,
+            "fps": round(summary.fps, 2),
+            "fitted": summary.fitted,
+        }
+    return out
+
+
+def real_video(tmp: Path) -> dict:
+    """The real video (sports2d demo, 1280x720, 30 fps) through the keypoint model: fps, the
+    fraction fitted, jitter (mean joint acceleration, mm/frame^2, camera frame) and bone-length
+    stability (the skeleton is fixed per clip: the spread of the joints JSON's bone lengths)."""
+    from videomocap.capture import capture
+    from videomocap.errors import SourceError
+    from videomocap.viewer.joints_json import read_joints_json
+
+    video = data_root() / "real" / "video" / "sports2d_demo" / "demo_1280x720_h264.mp4"
+    try:
+        summary = capture(video, tmp / "real.amc", joints=tmp / "real.json", overlay=tmp / "real.mp4", progress=False)
+    except SourceError as error:
+        return {"skipped": str(error)}
+    track = read_joints_json(tmp / "real.json")
+    positions = track.positions
+    accel = np.linalg.norm(positions[2:] - 2 * positions[1:-1] + positions[:-2], axis=-1)
+    parents = np.asarray(track.parents)
+    lengths = np.linalg.norm(positions[:, 1:] - positions[:, parents[1:]], axis=-1)
+    return {
+        "frames": summary.frames,
+        "fps": round(summary.fps, 2),
+        "fitted_fraction": summary.fitted / summary.frames,
+        "jitter_mm": round(1000 * float(np.nanmean(accel)), 2),
+        "bone_length_std_mm": round(1000 * float(np.nanmax(np.nanstd(lengths, axis=0))), 3),
+        "overlay": str(tmp / "real.mp4"),
+    }
 
 
 def mean_over(rows: list[dict]) -> dict:
@@ -169,9 +256,15 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="offline only, no live runs")
     parser.add_argument("--clean", action="store_true", help="also fit uncorrupted keypoints")
+    parser.add_argument("--real", action="store_true", help="also the real video (needs the keypoint model)")
     args = parser.parse_args(argv)
-    report: dict = {"clips": args.clips.split(","), "frames": args.frames, "seed": args.seed,
-                    "keypoints": "synthetic ground truth + corrupt() noise", "per_clip": {}}
+    report: dict = {
+        "clips": args.clips.split(","),
+        "frames": args.frames,
+        "seed": args.seed,
+        "keypoints": "synthetic ground truth + corrupt() noise",
+        "per_clip": {},
+    }
     rows: dict[str, list[dict]] = {}
     for n, clip in enumerate(args.clips.split(",")):
         case = synthetic_case(clip, args.seed + n, args.frames)
@@ -189,6 +282,14 @@ def main(argv=None) -> int:
             rows.setdefault(k, []).append(d)
         print(clip, json.dumps(report["per_clip"][clip]), file=sys.stderr)
     report["mean"] = {k: mean_over(v) for k, v in rows.items()}
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        report["speed_640x480_sample"] = speed_on_sample(Path(tmp))
+        if args.real:
+            keep = Path("build")
+            keep.mkdir(exist_ok=True)
+            report["real_video"] = real_video(keep)
     report["load_average"] = os.getloadavg()[0]
     print(json.dumps(report))
     return 0

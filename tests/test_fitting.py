@@ -7,6 +7,7 @@ needs the MakeHuman assets in ``../shared/data/body``.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,9 @@ from videomocap.skeleton import forward_kinematics, load_amc, load_asf, retarget
 
 DATA = Path(__file__).resolve().parents[1] / "videomocap" / "data"
 INTRINSICS = (500.0, 500.0, 319.5, 239.5)
+# exact keypoints: a light pose prior (the default's is set for detector noise and pulls
+# noise-free fits a few centimetres towards CMU's mean pose)
+LIGHT = FitSettings(pose_weight=0.05)
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +101,7 @@ def test_fitter_recovers_a_known_pose_from_its_own_projected_landmarks(setup):
     truth = place(skeleton, dofs[:12])
     pixels = project(body.landmarks(truth))
     keypoints = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1)
-    fitter = MonocularFitter(body, INTRINSICS, fps=30.0, prior=load_default().bind(skeleton))
+    fitter = MonocularFitter(body, INTRINSICS, fps=30.0, prior=load_default().bind(skeleton), settings=LIGHT)
     fitted, results = track(fitter, keypoints)
     assert all(r.fitted for r in results)
     assert results[0].reinitialised and not results[-1].reinitialised
@@ -125,14 +129,14 @@ def test_left_right_swaps_are_undone_and_missing_points_tolerated(setup):
         corrupted[t] = corrupted[t][SWAP]
     corrupted[rng.random(corrupted.shape[:2]) < 0.1] = 0.0  # 10 % of the points missing
     prior = load_default().bind(skeleton)
-    base, _ = track(MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior), clean)
-    fitted, results = track(MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior), corrupted)
+    base, _ = track(MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior, settings=LIGHT), clean)
+    fitted, results = track(MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior, settings=LIGHT), corrupted)
     assert all(results[t].swapped >= 4 for t in swapped_frames)
     assert all(r.fitted for r in results)
     for t in swapped_frames:
         assert metric_error(skeleton, fitted[t], truth[t]) < metric_error(skeleton, base[t], truth[t]) + 0.02
     # without the relabelling, the same frames fit far worse (the check can fail)
-    unrepaired = MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior, settings=FitSettings(repair_swaps=False))
+    unrepaired = MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior, settings=replace(LIGHT, repair_swaps=False))
     worse, _ = track(unrepaired, corrupted)
     assert np.mean([metric_error(skeleton, worse[t], truth[t]) for t in swapped_frames]) > \
         np.mean([metric_error(skeleton, fitted[t], truth[t]) for t in swapped_frames]) + 0.01
@@ -144,7 +148,7 @@ def test_too_few_keypoints_is_a_failure_and_the_next_frames_recover(setup):
     pixels = project(body.landmarks(truth))
     keypoints = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1)
     keypoints[4, 3:] = 0.0  # only 3 points left in frame 4
-    fitter = MonocularFitter(body, INTRINSICS, fps=30.0)
+    fitter = MonocularFitter(body, INTRINSICS, fps=30.0, prior=load_default().bind(skeleton), settings=LIGHT)
     fitted, results = track(fitter, keypoints)
     assert not results[4].fitted and np.isinf(results[4].error)
     assert all(r.fitted for t, r in enumerate(results) if t != 4)

@@ -403,7 +403,7 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
     from videomocap import acclaim
     from videomocap.body import Body
     from videomocap.fitting import bones, contacts
-    from videomocap.fitting.monocular import CAMERA_FROM_WORLD, FOOT_POINTS, MonocularFitter
+    from videomocap.fitting.monocular import CAMERA_FROM_WORLD, FOOT_POINTS, LIVE_SETTINGS, MonocularFitter
     from videomocap.render import write_mp4
     from videomocap.skeleton import Motion, amc_bone_order, forward_kinematics, save_asf
 
@@ -427,7 +427,8 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
             raise SourceError(f"{spec}: no frames") from None
         size = first.size
         cam = resolve_intrinsics(size, intrinsics=intrinsics, fov_deg=fov_deg, source_intrinsics=source.intrinsics)
-        fitter = MonocularFitter(Body.from_skeleton(skeleton), cam, fps, prior.bind(skeleton) if prior else None)
+        fitter = MonocularFitter(Body.from_skeleton(skeleton), cam, fps, prior.bind(skeleton) if prior else None,
+                                 LIVE_SETTINGS)
         denoiser = OnlineDenoiser(skeleton, fps, prior, lag=LIVE_LAG) if prior else None
         writer = acclaim.AmcWriter(output_amc, amc_bone_order(skeleton), comments=("#!OML:ASF videomocap capture",))
         pending: list[np.ndarray] = []  # clean camera-aligned dofs waiting for the floor

@@ -74,7 +74,7 @@ class FitSettings:
     robust: float = 3.0
     min_confidence: float = 0.2
     min_keypoints: int = 6
-    pose_weight: float = 0.05
+    pose_weight: float = 0.3
     temporal_std: float = 0.12
     translation_std: float = 0.06
     limit_std: float = np.radians(2.0)
