@@ -304,3 +304,11 @@ def test_record_real_kinect_depth_to_oni_reads_back_exact(openni2, tmp_path):
     for frame, depth in zip(got, originals, strict=True):
         np.testing.assert_array_equal(frame.depth, depth)
     assert got[-1].timestamp == pytest.approx((len(originals) - 1) / 30, abs=1e-6)
+
+
+def test_devices_command_without_libopenni2_says_how_to_install_it(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "videomocap", "devices"], capture_output=True,
+                            text=True, timeout=60, cwd=REPO,
+                            env={**os.environ, "VIDEOMOCAP_OPENNI2_LIB": str(tmp_path)})
+    assert result.returncode == 0, result.stderr
+    assert "OpenNI2: unavailable" in result.stdout and APT_COMMAND in result.stdout
