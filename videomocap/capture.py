@@ -327,8 +327,7 @@ def _capture_offline(spec, output_amc: Path, asf_path: Path, *, joints, keypoint
         raise SourceError(f"{spec}: no frames")
     kp = np.asarray(points)
     cam = resolve_intrinsics(size, intrinsics=intrinsics, fov_deg=fov_deg, source_intrinsics=source_intrinsics)
-    passes = 2  # the fit, then the refit with the feet anchored
-    bar = _bar(passes * len(kp), progress, "fit")
+    bar = _bar(2 * len(kp), progress, "fit")  # the fit, then the refinement with the feet anchored
     try:
         fit = fit_clip(kp, cam, fps, height_m=height_m, use_prior=use_prior, progress=bar.update)
     finally:

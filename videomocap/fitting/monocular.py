@@ -208,7 +208,8 @@ class MonocularFitter:
         self._height_m = float(rest[_NAME["head_top"], 1] - rest[list(FOOT_POINTS), 1].min())
         self._joint_keypoints = self._observed_by()
         self._neutral = neutral_dofs(self.skeleton)
-        self._neutral_params = np.linalg.lstsq(self.A, self._neutral, rcond=None)[0]
+        self._pinv = np.linalg.pinv(self.A)  # dofs -> parameters (exact on A's range)
+        self._neutral_params = self._pinv @ self._neutral
         self._root_params = np.flatnonzero(np.any(self.A[self.root_columns] != 0, axis=0))
         self._flip_bones = []  # (bone, its three parameters in channel order)
         for bone in ("lhumerus", "rhumerus", "lfemur", "rfemur"):
@@ -302,6 +303,24 @@ class MonocularFitter:
             self._track_contacts(landmarks @ CAMERA_FROM_WORLD)
         confidence = np.array([kp[idx, 2].mean() if len(idx) else 0.0 for idx in self._joint_keypoints])
         return FrameFit(dofs, bool(fitted), float(err), swapped, bool(reinit), confidence * fitted, landmarks)
+
+    def refine(self, result: FrameFit, keypoints: np.ndarray, contacts: dict[int, np.ndarray],
+               iterations: int = 3) -> FrameFit:
+        """``result`` re-solved with the contact rows of ``contacts`` (keypoint -> anchor) and a
+        tether to itself: the offline pass that plants standing feet (no search, no flips)."""
+        if not result.fitted or not contacts:
+            return result
+        s = self.settings
+        kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
+        kp[:, 2] = np.where(kp[:, 2] >= s.min_confidence, np.clip(kp[:, 2], 0.0, 1.0), 0.0)
+        sigma = s.pixel_std * person_height_px(kp, s.min_confidence)
+        x0 = self._pinv @ result.dofs
+        x, err = self._solve(x0, kp, sigma, x0, iterations, contacts, checked=False)
+        if err > s.lost_error:
+            return result
+        dofs = self.A @ x
+        landmarks = self.kinematics.evaluate(dofs, jacobian=False)[0][:_K] @ CAMERA_FROM_WORLD.T
+        return replace(result, dofs=dofs, error=float(err), landmarks=landmarks)
 
     def _advance(self, x: np.ndarray | None) -> None:
         if x is None:
@@ -680,7 +699,7 @@ def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float
     2. (``estimate_bones``) the performer's proportions from the clip (``bones.estimate_lengths``),
        then refit; off by default: on held-out renders it raised PA-MPJPE (33.7 -> 56.8 mm on
        03_01), the template scaled to ``height_m`` fits better;
-    3. (``contacts``) the floor from the feet, standing feet anchored, refit;
+    3. (``contacts``) the floor from the feet, standing feet anchored (``MonocularFitter.refine``);
     4. (``use_prior`` and ``smooth``) the prior's offline denoiser over the clip.
 
     ``prior``: a ``MotionPrior`` (default: the shipped one when ``use_prior``). ``progress``:
@@ -713,9 +732,10 @@ def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float
     if contacts and np.isfinite(feet).any():
         standing = contact_model.detect_contacts(feet, floor, fps)
         anchors = contact_model.contact_anchors(feet, standing, floor, FOOT_POINTS)
-        fitter = fitter_for(skeleton)
         fitter.set_floor(*floor)
-        results = run_fitter(fitter, keypoints, anchors, progress=progress)
+        results = [fitter.refine(r, keypoints[t], anchors[t]) for t, r in enumerate(results)]
+        if progress is not None:
+            progress(len(results))
     fitted = np.array([r.fitted for r in results])
     camera_dofs = np.array([r.dofs for r in results])
     if use_prior and smooth and fitted.any():
