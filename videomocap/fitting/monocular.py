@@ -65,7 +65,8 @@ class FitSettings:
     heading hypothesis; ``repair_swaps`` relabels left/right pairs against the prediction;
     ``restart_iterations`` of the second start, tried every ``restart_every`` tracked frames
     (``LIVE_SETTINGS``: fewer, for real time); ``flip_iterations`` per kinematic flip of each
-    upper arm and thigh, tried every ``flip_every`` frames; ``rest_std``
+    upper arm and thigh, tried every ``flip_every`` frames (all four, or one in turn with
+    ``flip_one_at_a_time``); ``rest_std``
     radians, a weak pull of the joint angles to the rest pose;
     ``lost_error`` median robust error (in ``pixel_std``) that counts as lost.
     """
@@ -88,13 +89,14 @@ class FitSettings:
     restart_every: int = 1
     flip_iterations: int = 6
     flip_every: int = 1
+    flip_one_at_a_time: bool = False
     repair_swaps: bool = True
     lost_error: float = 4.0
 
 
-# Live capture: fewer iterations and a restart every 8th frame (the cost per frame is ~6
-# landmark evaluations instead of ~25).
-LIVE_SETTINGS = FitSettings(iterations=3, restart_every=8, flip_every=8)
+# Live capture: fewer iterations, a restart every 8th frame and one limb's flip every 3rd
+# (about 8 landmark evaluations per frame on average instead of ~70 offline).
+LIVE_SETTINGS = FitSettings(iterations=3, restart_every=8, flip_every=3, flip_one_at_a_time=True)
 
 
 @dataclass
@@ -476,7 +478,11 @@ class MonocularFitter:
         from videomocap.skeleton import fk
 
         best, best_err, best_cost = x, err, self._cost(x, kp, sigma, contacts)
-        for bone, params in self._flip_bones:
+        bones = self._flip_bones
+        if self.settings.flip_one_at_a_time:  # live: one limb per try, in turn (no frame pays for all)
+            turn_index = (self._frames_tracked // max(self.settings.flip_every, 1)) % len(bones)
+            bones = bones[turn_index : turn_index + 1]
+        for bone, params in bones:
             dofs = self.A @ x
             positions, rotations = fk(self.skeleton, dofs)
             j = self.skeleton.index(bone)
