@@ -107,7 +107,13 @@ def main() -> int:
     seconds = time.perf_counter() - started
     measured = measure(prior, args.data, args.seed)
     measured["build_seconds"] = round(seconds, 1)
-    write_sidecar(args.output, stats, command, {"selection": selection, "measured": measured, "seed": args.seed})
+    extra = {
+        "selection": selection,
+        "measured": measured,
+        "seed": args.seed,
+        "benchmark": "python scripts/bench_prior.py: held-out val subjects, six noise models, baselines, timing",
+    }
+    write_sidecar(args.output, stats, command, extra)
     print(
         json.dumps(
             {"output": str(args.output), "frames": stats.n, "clips": len(stats.clips), **selection, **measured},

@@ -79,6 +79,8 @@ def test_save_load_round_trip(prior, tmp_path):
     again = MotionPrior.load(path)
     assert again.joints == prior.joints
     np.testing.assert_array_equal(again.basis, prior.basis)
+    again.save(tmp_path / "q.npz")
+    assert (tmp_path / "q.npz").read_bytes() == path.read_bytes()  # reproducible bytes, same sha256
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     from videomocap.errors import FormatError
 

@@ -145,7 +145,13 @@ class MotionPrior:
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> None:
-        """Write an ``.npz`` (no pickled objects), atomically."""
+        """Write an ``.npz`` (no pickled objects), atomically and byte-for-byte reproducibly.
+
+        The archive is written entry by entry with a fixed timestamp (``numpy.savez`` stamps
+        the current time), so the same build gives the same sha256.
+        """
+        import zipfile
+
         path = Path(path)
         arrays = dict(
             format_version=np.array(FORMAT_VERSION),
@@ -159,7 +165,12 @@ class MotionPrior:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.npz")
         os.close(fd)
         try:
-            np.savez_compressed(tmp, **arrays)
+            with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+                for name, array in arrays.items():
+                    info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                    info.compress_type = zipfile.ZIP_DEFLATED
+                    with archive.open(info, "w") as handle:
+                        np.lib.format.write_array(handle, np.asarray(array, order="C"), allow_pickle=False)
             os.chmod(tmp, 0o644)
             os.replace(tmp, path)
         except BaseException:
