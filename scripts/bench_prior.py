@@ -228,7 +228,19 @@ def main() -> int:
             denoise_dofs(bound, dirty, clip.fps, confidence)
             runs.append(time.perf_counter() - start)
         costs = np.asarray(online_costs)
+        poses = dofs[::5][:2000]
+        windows = np.stack([dofs[i : i + 5] for i in range(0, 2000, 5)])
+        nll_runs, window_runs = [], []
+        for _ in range(5):
+            start = time.perf_counter()
+            bound.pose_nll(poses)
+            nll_runs.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            bound.window_nll(windows, clip.fps)
+            window_runs.append(time.perf_counter() - start)
         timing = {
+            "pose_nll_and_gradient_2000_poses_ms": round(1000 * min(nll_runs), 2),
+            "window_nll_and_gradient_400_windows_of_5_ms": round(1000 * min(window_runs), 2),
             "threads": os.environ.get("OMP_NUM_THREADS"),
             "offline_10000_frames_s": round(min(runs), 2),
             "offline_runs_s": [round(r, 2) for r in runs],

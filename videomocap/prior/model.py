@@ -33,6 +33,7 @@ from videomocap.prior.features import FeatureMap
 from videomocap.skeleton import Motion, Skeleton
 
 REFERENCE_FPS = 120.0
+CHUNK = 256  # poses per internal batch in the NLL (cache-sized)
 FORMAT_VERSION = 1
 # The CMU skeleton's rotating bones, root first (the prior's joints, by name).
 CMU_JOINTS = (
@@ -296,6 +297,13 @@ class BoundPrior:
         the pose Gaussian's (heading, root position and root tilt are free) plus the limit penalty.
         """
         dofs = np.asarray(dofs, dtype=np.float64)
+        flat = dofs.reshape(-1, dofs.shape[-1])
+        if len(flat) > CHUNK:
+            # Chunks that fit in cache are ~2x faster than one large batch.
+            parts = [self.pose_nll(flat[i : i + CHUNK], gradient=gradient) for i in range(0, len(flat), CHUNK)]
+            nll = np.concatenate([p[0] for p in parts]).reshape(dofs.shape[:-1])
+            grad = np.concatenate([p[1] for p in parts]).reshape(dofs.shape) if gradient else None
+            return nll, grad
         if gradient:
             feats, blocks = self.features.features_and_jacobian(dofs)
         else:
@@ -325,6 +333,11 @@ class BoundPrior:
         dofs = np.asarray(dofs, dtype=np.float64)
         if dofs.ndim != 3:
             raise ValueError(f"dofs must have shape (N, W, D), got {dofs.shape}")
+        step = max(1, CHUNK // max(dofs.shape[1], 1))
+        if len(dofs) > step:
+            parts = [self.window_nll(dofs[i : i + step], fps, gradient=gradient) for i in range(0, len(dofs), step)]
+            nll = np.concatenate([p[0] for p in parts])
+            return nll, (np.concatenate([p[1] for p in parts]) if gradient else None)
         pose, pose_grad = self.pose_nll(dofs, gradient=gradient)
         nll = pose.sum(axis=1)
         if dofs.shape[1] < 3:
