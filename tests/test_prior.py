@@ -128,6 +128,17 @@ def test_batched_equals_looped(bound, clip):
         one, one_grad = bound.pose_nll(pose[None])
         np.testing.assert_allclose(one[0], nll[n], rtol=1e-12)
         np.testing.assert_allclose(one_grad[0], grad[n], rtol=1e-10, atol=1e-12)
+    # Past the internal chunk size (256 poses) too.
+    many = clip.dofs[:600]
+    chunked_nll, chunked_grad = bound.pose_nll(many)
+    for n in (0, 255, 256, 599):
+        one, one_grad = bound.pose_nll(many[n : n + 1])
+        np.testing.assert_allclose(chunked_nll[n], one[0], rtol=1e-12)
+        np.testing.assert_allclose(chunked_grad[n], one_grad[0], rtol=1e-10, atol=1e-12)
+    long_run = np.stack([clip.dofs[s : s + 5] for s in range(0, 480, 4)])  # 120 windows: chunked
+    chunked, _ = bound.window_nll(long_run, 120)
+    for n in (0, 60, 119):
+        np.testing.assert_allclose(chunked[n], bound.window_nll(long_run[n : n + 1], 120)[0][0], rtol=1e-12)
     windows = np.stack([clip.dofs[s : s + 5] for s in range(0, 500, 100)])
     wnll, wgrad = bound.window_nll(windows, 120)
     for n, window in enumerate(windows):
