@@ -282,13 +282,16 @@ def run_input(item: dict, options: dict) -> dict:
     for path in absolute.values():
         Path(path).parent.mkdir(parents=True, exist_ok=True)
     result = resolve(item["func"])({"input": item["input"], "outputs": absolute}, options)
+    # The versions this worker ran with (a node may run other files than the driver has)
+    versions = {"videomocap": __version__, "python": platform.python_version(),
+                **(resolve(item["versions"])(options) if item.get("versions") else {})}
     written = {}
     for name, path in (result.get("outputs") or {}).items():
         rel = Path(path).resolve().relative_to(outdir.resolve()).as_posix()
         written[name] = {"path": rel, "sha256": file_sha256(path)}
     timings = dict(result.get("timings") or {})
     timings["hash_s"] = hash_s
-    return {**result, "input_sha256": sha, "outputs": written, "timings": timings}
+    return {**result, "input_sha256": sha, "outputs": written, "timings": timings, "task_versions": versions}
 
 
 # ---- the manifest ------------------------------------------------------------------------
@@ -527,7 +530,8 @@ def _run_batch(inputs, out: Path, *, task, options, engine, workers, address, pr
     todo.sort(key=lambda item: (-stats[item.key][0], item.key))
     work = []
     for item in todo:
-        work.append({"input": str(item.path), "func": spec.func, "outdir": str(out), "outputs": planned[item.key]})
+        work.append({"input": str(item.path), "func": spec.func, "versions": spec.versions, "outdir": str(out),
+                     "outputs": planned[item.key]})
     interrupted = True
     try:
         for outcome in runner.map("videomocap.batch:run_input", work, options):
@@ -550,6 +554,10 @@ def _run_batch(inputs, out: Path, *, task, options, engine, workers, address, pr
                 for name in ("summary", "warnings"):
                     if name in result:
                         record[name] = result[name]
+                ran = result.get("task_versions") or versions
+                if ran != versions:  # files changed under the batch: key the line by what ran
+                    record.update(versions=ran, options_sha256=options_sha256(spec, options, ran))
+                    record.setdefault("warnings", []).append("versions changed since the batch started")
                 summary.ok += 1
                 summary.frames += int(result.get("frames") or 0)
                 summary.cpu_s += outcome.cpu_s

@@ -98,6 +98,8 @@ def limit_threads() -> None:
     """Set ``THREAD_ENV`` in this process (before numpy/OpenCV are imported, to take effect)."""
     for name, value in THREAD_ENV.items():
         os.environ.setdefault(name, value)
+    # A corrupt input is reported in the manifest; OpenCV's own warnings would only repeat it.
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     try:
         import cv2
 

@@ -163,18 +163,24 @@ def capture_item(item: dict, options: dict) -> dict:
     summary = capture.capture(item["input"], outputs["amc"], asf=outputs["asf"], joints=outputs["joints"],
                               overlay=outputs.get("overlay") if options.get("overlay") else None,
                               use_prior=not options.get("no_prior", False), progress=False, **kwargs)
-    if summary.interrupted:
+    if isinstance(summary, dict):  # capture_depth's summary
+        written = {k: summary[k] for k in outputs if summary.get(k)}
+        counts = {"fitted": int(summary["fitted"]), "amc_frames": summary.get("amc_frames")}
+        seconds, interrupted, extra_timings = float(summary["seconds"]), bool(summary["interrupted"]), {}
+    else:
+        written = {k: v for k, v in summary.outputs.items() if k in outputs}
+        counts = {"fitted": summary.fitted, "failures": summary.failures, "reinitialised": summary.reinitialised}
+        seconds, interrupted = summary.seconds, summary.interrupted
+        extra_timings = dict(getattr(summary, "timings", None) or {})
+    if interrupted:
         raise RuntimeError(f"{item['input']}: the capture was interrupted")
     fps = None
     if Path(outputs["joints"]).exists():
         fps = json.loads(Path(outputs["joints"]).read_text()).get("fps")
-    frames = int(summary.frames)
-    timings = {"capture_s": summary.seconds}
-    timings.update({k: v for k, v in (getattr(summary, "timings", None) or {}).items()})
-    return {"frames": frames, "fps": fps, "fitted_fraction": summary.fitted / frames if frames else 0.0,
-            "timings": timings, "outputs": {k: v for k, v in summary.outputs.items() if k in outputs},
-            "summary": {"fitted": summary.fitted, "failures": summary.failures,
-                        "reinitialised": summary.reinitialised}}
+    frames = int(summary["frames"] if isinstance(summary, dict) else summary.frames)
+    timings = {"capture_s": seconds, **extra_timings}
+    return {"frames": frames, "fps": fps, "fitted_fraction": counts["fitted"] / frames if frames else 0.0,
+            "timings": timings, "outputs": written, "summary": counts}
 
 
 def capture_versions(options: dict) -> dict:
