@@ -67,7 +67,9 @@ def score(folder: Path, use_prior: bool) -> dict:
         "fitted": int(ok.sum()),
         "mean_mm": float(1e3 * errors.mean()) if ok.any() else None,
         "within_10cm": float((errors < 0.1).mean()) if ok.any() else None,
-        "accel_mm": float(1e3 * acceleration_error(np.where(ok[:, None, None], predicted, np.nan), truth))
+        # acceleration over triples of fitted frames (the target is blanked where the fit is missing)
+        "accel_mm": float(1e3 * acceleration_error(np.where(ok[:, None, None], predicted, 0.0),
+                                                   np.where(ok[:, None, None], truth, np.nan)))
         if ok.sum() > 3
         else None,
         "fps": summary["fps"],
@@ -106,47 +108,71 @@ def speed(folder: Path, scale: int) -> float:
     return (len(frames) - 1) / (time.perf_counter() - start)
 
 
+# Kinect SDK joint -> ASF bone end (person-centric sides in both); spine, hands and feet differ
+# too much in definition to compare
+SDK_TO_ASF = {"head": "head", "shoulder_center": "lowerneck", "hip_center": "root",
+              "left_shoulder": "lclavicle", "left_elbow": "lhumerus", "left_wrist": "lradius",
+              "right_shoulder": "rclavicle", "right_elbow": "rhumerus", "right_wrist": "rradius",
+              "left_hip": "lhipjoint", "left_knee": "lfemur", "left_ankle": "ltibia",
+              "right_hip": "rhipjoint", "right_knee": "rfemur", "right_ankle": "rtibia"}
+
+
 def real(limit: int) -> dict:
+    """The UTD-MHAD Kinect v1 sequences: fps, fraction fitted, length spread per subject, and the
+    distance to the Kinect SDK's own skeleton (an estimate, not ground truth: a different joint
+    definition and its own errors) on the joints both define."""
     from videomocap.capture_depth import capture_depth
+    from videomocap.viewer.joints_json import read_joints_json
 
     folders = sorted((DATA / "real" / "depth").glob("utdmhad_*"))[:limit]
-    per, lengths = [], {}
+    per, lengths, sdk_errors = [], {}, []
     with tempfile.TemporaryDirectory() as tmp:
         for folder in folders:
-            summary = capture_depth(folder, Path(tmp) / "t.amc", progress=False)
+            summary = capture_depth(folder, Path(tmp) / "t.amc", joints=Path(tmp) / "t.json", progress=False)
+            track = read_joints_json(Path(tmp) / "t.json")
+            doc = json.loads((folder / "skeleton.json").read_text())
+            names = doc["joint_names"]
+            # SDK skeleton space (X, Y, Z) is (-X, -Y, Z) in the un-mirrored camera frame (sidecar note)
+            sdk = np.array([f["joints_3d_m"] for f in doc["joints_3d_frame"]]) * [-1.0, -1.0, 1.0]
+            ours = track.positions[:, [track.joint_names.index(a) for a in SDK_TO_ASF.values()]]
+            theirs = sdk[:, [names.index(k) for k in SDK_TO_ASF]]
+            n = min(len(ours), len(theirs))
+            error = np.linalg.norm(ours[:n] - theirs[:n], axis=-1)
+            ok = np.isfinite(error)
+            sdk_errors.append(error[ok])
             subject = folder.name.split("_")[2]
             legs = summary["bone_lengths_m"]
-            lengths.setdefault(subject, []).append(
-                [legs["lfemur"], legs["ltibia"], legs["lhumerus"], legs["lradius"], legs["thorax"]]
-            )
-            per.append(
-                {
-                    "sequence": folder.name,
-                    "frames": summary["frames"],
-                    "fraction_fitted": round(summary["fraction_fitted"], 3),
-                    "fps": summary["fps"],
-                }
-            )
+            lengths.setdefault(subject, []).append([legs["lfemur"], legs["ltibia"], legs["lhumerus"],
+                                                     legs["lradius"], legs["thorax"]])
+            per.append({"sequence": folder.name, "frames": summary["frames"],
+                        "fraction_fitted": round(summary["fraction_fitted"], 3), "fps": summary["fps"],
+                        "vs_kinect_sdk_mm": round(float(1e3 * error[ok].mean()), 1) if ok.any() else None})
     spread = [np.std(np.array(v), axis=0).mean() * 1e3 for v in lengths.values() if len(v) > 1]
-    return {
-        "sequences": per,
-        "fraction_fitted": float(np.mean([p["fraction_fitted"] for p in per])),
-        "fps": float(np.mean([p["fps"] for p in per if p["fps"]])),
-        "bone_length_spread_mm_same_subject": float(np.mean(spread)) if spread else None,
-        "note": "lengths are frozen after calibration, so within a sequence they do not change; "
-        "the spread is across sequences of one subject (femur, tibia, humerus, radius, thorax)",
-    }
+    errors = np.concatenate(sdk_errors) if sdk_errors else np.zeros(0)
+    return {"sequences": per, "fraction_fitted": float(np.mean([p["fraction_fitted"] for p in per])),
+            "fps": float(np.mean([p["fps"] for p in per if p["fps"]])),
+            "vs_kinect_sdk_mm": float(1e3 * errors.mean()) if len(errors) else None,
+            "vs_kinect_sdk_within_10cm": float((errors < 0.1).mean()) if len(errors) else None,
+            "bone_length_spread_mm_same_subject": float(np.mean(spread)) if spread else None,
+            "note": "lengths are frozen after calibration, so within a sequence they do not change; "
+                    "the spread is the std across sequences of one subject (femur, tibia, humerus, radius, "
+                    "thorax), averaged; the SDK comparison is agreement with another tracker"}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--clips", type=int, default=len(CLIPS))
     parser.add_argument("--real", type=int, default=12, help="real sequences to run")
+    parser.add_argument("--only", choices=("real",), help="run one part only")
     args = parser.parse_args()
     if not DATA.exists():
         print(json.dumps({"error": f"no data at {DATA}"}))
         return 1
     result: dict = {"machine": os.uname().nodename, "load": os.getloadavg()[0], "synthetic": {}}
+    if args.only == "real":
+        result["real"] = real(args.real)
+        print(json.dumps(result, indent=1))
+        return 0
     folders = [render(*clip) for clip in CLIPS[: args.clips]]
     for use_prior in (False, True):
         key = "with_prior" if use_prior else "no_prior"

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from videomocap.fitting.depth import DepthFitter, Kinematics, fit_plane_ransac
+from videomocap.fitting.depth import DepthFitter, Kinematics, fit_plane_open3d, fit_plane_ransac
 from videomocap.fitting.segmentation import PersonSegmenter, backproject, depth_edges
 from videomocap.metrics import METRIC_JOINTS
 from videomocap.skeleton import fk, forward_kinematics, load_amc, load_asf
@@ -80,6 +80,10 @@ def test_ransac_plane_finds_a_tilted_plane():
     assert plane is not None
     assert abs(abs(plane.normal @ normal) - 1.0) < 1e-3
     assert abs(plane.offset - 1.3) < 0.02
+    again = fit_plane_ransac(cloud)  # seeded: the same points give the same plane
+    assert np.array_equal(again.normal, plane.normal) and again.offset == plane.offset
+    reference = fit_plane_open3d(cloud)  # open3d's RANSAC finds the same plane
+    assert abs(reference.normal @ plane.normal) > 0.999 and abs(reference.offset - plane.offset) < 0.02
 
 
 def test_segmentation_removes_floor_and_background(scene):

@@ -31,6 +31,21 @@ _RIGHT = (255, 110, 70)
 _CENTRE = (240, 240, 240)
 
 
+class DepthCaptureSummary(dict):
+    """``capture_depth``'s summary: a plain dict (JSON-ready) with ``line()`` for a one-line
+    report and ``outputs`` (name -> path of each file written), as ``videomocap capture`` prints."""
+
+    def line(self) -> str:
+        how = " (stopped by Ctrl-C)" if self["interrupted"] else ""
+        fps = f", {self['fps']:.1f} frames/s" if self["fps"] else ""
+        return (f"{self['fitted']}/{self['frames']} depth frames fitted{fps}; {self['amc_frames']} AMC frames"
+                f"{', prior' if self['prior'] else ''}{how}")
+
+    @property
+    def outputs(self) -> dict[str, str]:
+        return {name: self[name] for name in ("amc", "asf", "joints", "overlay") if self.get(name)}
+
+
 def amc_values(skeleton: Skeleton, dofs: np.ndarray) -> dict[str, np.ndarray]:
     """One frame's AMC line values in file units (degrees; ASF length units) for ``dofs (D,)``."""
     values = {}
@@ -144,8 +159,13 @@ def capture_depth(spec: str | os.PathLike, output_amc: str | os.PathLike, *, asf
         if bound is not None:
             dofs = _smooth(bound, dofs, fitted, fps, live)
             prior_used = True
-    # the AMC: every frame from the first fitted one (unfitted frames hold the last pose)
+    # the AMC: every frame from the first fitted one; without the prior an unfitted frame holds
+    # the last fitted pose
     first = int(np.argmax(fitted)) if fitted.any() else n
+    if not prior_used:
+        for t in range(first + 1, n):
+            if not fitted[t]:
+                dofs[t] = dofs[t - 1]
     with acclaim.AmcWriter(output_amc, amc_bone_order(skeleton),
                            comments=("#!OML:ASF " + asf_path.name, "# videomocap capture_depth")) as writer:
         for t in range(first, n):
@@ -155,15 +175,17 @@ def capture_depth(spec: str | os.PathLike, output_amc: str | os.PathLike, *, asf
         from videomocap.viewer.joints_json import JointsTrack, write_joints_json
 
         positions = np.full((n, skeleton.n_joints, 3), np.nan)
+        # fitted frames, and with the prior the short gaps it bridged (a lost track stays empty)
+        shown = fitted | (prior_used & (_gap_lengths(fitted) <= MAX_BRIDGED_GAP) & (np.arange(n) >= first))
         for t, record in enumerate(records):
-            if fitted[t] or (prior_used and t >= first):
+            if shown[t]:
                 positions[t] = camera_joints(skeleton, dofs[t], record["world_from_camera"])
         write_joints_json(joints, JointsTrack(fps, skeleton.names, np.array([r["index"] for r in records], np.int64),
                                               np.array([r["timestamp"] for r in records]), positions,
                                               tuple(int(p) for p in skeleton.parents)))
     seconds = time.perf_counter() - started
     lengths = {name: round(float(skeleton.lengths[j]), 4) for j, name in enumerate(skeleton.names) if j}
-    return {
+    return DepthCaptureSummary({
         "source": str(spec), "frames": n, "fitted": int(fitted.sum()),
         "fraction_fitted": float(fitted.mean()) if n else 0.0, "amc_frames": max(0, n - first),
         "seconds": round(seconds, 3), "fps": round(n / frames["fit_seconds"], 2) if frames["fit_seconds"] else None,
@@ -171,7 +193,7 @@ def capture_depth(spec: str | os.PathLike, output_amc: str | os.PathLike, *, asf
         "overlay": str(overlay) if overlay else None, "prior": prior_used, "live": bool(live),
         "interrupted": interrupted, "bone_lengths_m": lengths,
         "image_size": [intrinsics.width, intrinsics.height] if intrinsics else None,
-    }
+    })
 
 
 def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_frames, tqdm) -> dict:
@@ -202,6 +224,10 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
                 out["fit_seconds"] += time.perf_counter() - tick
                 out["records"].append({"index": frame.index, "timestamp": frame.timestamp, "dofs": result.dofs,
                                        "fitted": result.fitted, "world_from_camera": seg.world_from_camera})
+                settled = fitter.pop_settled()
+                if settled:  # the start hypothesis that won: its fits for the frames it competed over
+                    for record, fit in zip(out["records"][-len(settled):], settled, strict=True):
+                        record["dofs"], record["fitted"] = fit.dofs, fit.fitted
                 bar.update(1)
                 bar.set_postfix(fitted=sum(r["fitted"] for r in out["records"]))
                 if overlay is not None:
@@ -242,6 +268,25 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
     except BaseException:
         temp.unlink(missing_ok=True)
         raise
+    return out
+
+
+MAX_BRIDGED_GAP = 6  # frames without a fit that the prior's interpolation stands in for in the joints JSON
+
+
+def _gap_lengths(fitted: np.ndarray) -> np.ndarray:
+    """Per frame, the length of the run of unfitted frames it belongs to (0 where fitted)."""
+    out = np.zeros(len(fitted), dtype=int)
+    t = 0
+    while t < len(fitted):
+        if fitted[t]:
+            t += 1
+            continue
+        end = t
+        while end < len(fitted) and not fitted[end]:
+            end += 1
+        out[t:end] = end - t
+        t = end
     return out
 
 

@@ -25,7 +25,8 @@ Bone lengths are fitted too (group scales: spine, neck, head, hips, thighs, shin
 clavicles, upper arms, forearms; plus the girth) over the first ``calibration_frames`` and
 then frozen at their running mean: metric lengths from the depth data.
 
-open3d is imported only here (``point_cloud``, ``fit_plane_ransac``).
+open3d is imported only here (``point_cloud``, ``fit_plane_open3d``); the floor RANSAC itself is
+seeded numpy, so a capture is repeatable.
 """
 
 from __future__ import annotations
@@ -79,23 +80,46 @@ def point_cloud(depth: np.ndarray, intrinsics, *, stride: int = 1):
 
 def fit_plane_ransac(points: np.ndarray, *, threshold: float = 0.025, iterations: int = 300,
                      min_fraction: float = 0.2, seed: int = 0) -> Plane | None:
-    """The dominant plane of ``points (N, 3)`` metres by RANSAC (open3d ``segment_plane``),
-    refined by least squares on its inliers; None when it holds under ``min_fraction`` of them."""
-    import open3d as o3d
-
+    """The dominant plane of ``points (N, 3)`` metres by RANSAC, refined by least squares on
+    its inliers; None when it holds under ``min_fraction`` of them. Seeded numpy (open3d's
+    ``segment_plane`` is multi-threaded and not repeatable): the same points give the same plane."""
+    points = np.asarray(points, dtype=np.float64)
     if len(points) < 50:
         return None
-    o3d.utility.random.seed(seed)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    model, inliers = cloud.segment_plane(distance_threshold=threshold, ransac_n=3, num_iterations=iterations)
+    rng = np.random.default_rng(seed)
+    if len(points) > 6000:
+        points = points[rng.choice(len(points), 6000, replace=False)]
+    triples = points[rng.integers(0, len(points), (iterations, 3))]  # (I, 3, 3)
+    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    norms = np.linalg.norm(normals, axis=1)
+    good = norms > 1e-9
+    if not good.any():
+        return None
+    normals = normals[good] / norms[good, None]
+    offsets = -np.einsum("ij,ij->i", normals, triples[good, 0])
+    counts = (np.abs(points @ normals.T + offsets) < threshold).sum(axis=0)
+    best = int(np.argmax(counts))
+    inliers = points[np.abs(points @ normals[best] + offsets[best]) < threshold]
     if len(inliers) < min_fraction * len(points):
         return None
-    normal = np.asarray(model[:3], dtype=np.float64)
-    scale = np.linalg.norm(normal)
-    normal, offset = normal / scale, float(model[3]) / scale
+    centre = inliers.mean(axis=0)
+    normal = np.linalg.svd(inliers - centre, full_matrices=False)[2][2]
+    offset = -float(normal @ centre)
     if offset < 0:
         normal, offset = -normal, -offset
     return Plane(normal, offset)
+
+
+def fit_plane_open3d(points: np.ndarray, *, threshold: float = 0.025, iterations: int = 300) -> Plane:
+    """open3d's ``segment_plane`` on ``points (N, 3)`` (a cross-check of ``fit_plane_ransac``)."""
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    model, _ = cloud.segment_plane(distance_threshold=threshold, ransac_n=3, num_iterations=iterations)
+    normal = np.asarray(model[:3], dtype=np.float64)
+    scale = np.linalg.norm(normal)
+    normal, offset = normal / scale, float(model[3]) / scale
+    return Plane(-normal, -offset) if offset < 0 else Plane(normal, offset)
 
 
 # ----------------------------------------------------------------------------- the model
@@ -351,6 +375,7 @@ class _State:
     failures: int = 0
     frame: int = 0
     score: float = 0.0
+    trail: list = None  # FitResults of this hypothesis while hypotheses compete
 
 
 def _copy_state(state: _State) -> _State:
@@ -401,6 +426,7 @@ class DepthFitter:
         self.state = _State()
         self._hypotheses: list[_State] | None = None
         self._hypothesis_frames = 0
+        self._settled: list[FitResult] | None = None
         self._rng = np.random.default_rng(0)
         limits = template.limits[self.active]
         self._low, self._high = limits[:, 0], limits[:, 1]
@@ -836,7 +862,10 @@ class DepthFitter:
                 st.dofs = None
                 self._hypotheses = None
             dofs = st.dofs if st.dofs is not None else np.zeros(s.n_dofs)
-            return FitResult(dofs.copy(), np.inf, np.inf, int(len(seg.points)), False)
+            missed = FitResult(dofs.copy(), np.inf, np.inf, int(len(seg.points)), False)
+            for hypothesis in self._hypotheses or ():
+                hypothesis.trail.append(missed)
+            return missed
         ctx = self._context(seg, intrinsics, depth)
         ctx["floor"] = seg.floor is not None
         st = self.state
@@ -852,6 +881,7 @@ class DepthFitter:
                 self.state = _copy_state(st)
                 result = self._update(ctx, x, rms)
                 self.state.score = cost
+                self.state.trail = [result]
                 states.append((self.state, result))
             self._hypotheses = [h for h, _ in states] if len(states) > 1 else None
             self._hypothesis_frames = 1
@@ -864,22 +894,33 @@ class DepthFitter:
                 if hypothesis.dofs is None:
                     hypothesis.score = np.inf
                     results.append(None)
+                    hypothesis.trail.append(FitResult(np.zeros(s.n_dofs), np.inf, np.inf, 0, False))
                     continue
                 self._prepare(ctx)
                 x, cost, rms = self._track(ctx)
                 hypothesis.score += cost
                 results.append(self._update(ctx, x, rms))
+                hypothesis.trail.append(results[-1])
             best = int(np.argmin([h.score for h in self._hypotheses]))
             self.state = self._hypotheses[best]
             self._hypothesis_frames += 1
             if self._hypothesis_frames >= settings.hypothesis_frames:
                 self._hypotheses = None
+                self._settled = self.state.trail
+                self.state.trail = None
             if results[best] is None:
                 return FitResult(np.zeros(s.n_dofs), np.inf, np.inf, int(len(ctx["points"])), False)
             return results[best]
         self._prepare(ctx)
         x, cost, rms = self._track(ctx)
         return self._update(ctx, x, rms)
+
+    def pop_settled(self) -> list[FitResult] | None:
+        """Once competing start hypotheses are decided: the winner's results for the frames
+        they competed over (oldest first; the last is the frame just fitted), else None. An
+        offline caller replaces what it stored for those frames."""
+        settled, self._settled = self._settled, None
+        return settled
 
     def _prepare(self, ctx) -> None:
         st = self.state
