@@ -97,6 +97,13 @@ def test_depth_sequence_without_prior(frames, tmp_path):
                             overlay=tmp_path / "take.mp4", use_prior=False, progress=False)
     _check_outputs(summary, tmp_path, len(depths))
     assert summary["prior"] is False
+    # repeatable: the same input gives the same AMC (seeded RANSAC and point sampling)
+    again = tmp_path / "again"
+    again.mkdir()
+    capture_depth(folder, again / "take.amc", use_prior=False, progress=False, max_frames=4)
+    capture_depth(folder, again / "take2.amc", use_prior=False, progress=False, max_frames=4)
+    body = [(again / name).read_text().splitlines()[1:] for name in ("take.amc", "take2.amc")]
+    assert body[0] == body[1] and len(body[0]) > 10
 
 
 def test_colour_source_is_refused(tmp_path):
