@@ -161,6 +161,17 @@ def test_expand_inputs_files_folders_globs_and_lists(tmp_path):
     assert "overlay" not in output_paths(found, TASKS["capture"], {})[found[0].key]
 
 
+def test_keypoint_file_templates_resolve_beside_each_input(tmp_path):
+    from videomocap.engines.tasks import keypoints_for
+
+    video = tmp_path / "a" / "clip.v2.mp4"
+    assert keypoints_for("{stem}.keypoints.json", video) == str(tmp_path / "a" / "clip.v2.keypoints.json")
+    assert keypoints_for("{dir}/annotations.json", video) == str(tmp_path / "a" / "annotations.json")
+    assert keypoints_for("kp/{name}.json", video) == str(tmp_path / "a" / "kp" / "clip.v2.mp4.json")
+    assert keypoints_for("/abs/{stem}.json", video) == "/abs/clip.v2.json"
+    assert keypoints_for("{stem}.json", tmp_path / "seq") == str(tmp_path / "seq.json")
+
+
 def test_manifest_appends_whole_lines_and_drops_a_torn_last_line(tmp_path):
     path = tmp_path / MANIFEST
     append_manifest(path, {"input": "a", "status": "ok"})

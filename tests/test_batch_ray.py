@@ -82,11 +82,10 @@ def test_ray_batch_gives_the_local_engines_bytes_and_errors(engine, inputs, tmp_
 def test_capture_batch_on_ray_gives_the_local_engines_bytes_colour_and_depth(engine, inputs, tmp_path):
     from videomocap.skeleton import load_amc, load_asf
 
-    # a colour video (true keypoints from its renderer, no model), a depth sequence, a corrupt video
+    # a colour video (the shipped keypoint model), a depth sequence, a corrupt video
     specs = [str(inputs / "a" / "clip0.mp4"), str(inputs / "depth5"), str(inputs / "a" / "broken.mp4")]
-    options = {"keypoints_in": "{stem}.annotations.json"}
-    on_ray = run_batch(specs, tmp_path / "ray", task="capture", options=options, engine=engine, progress=False)
-    local = run_batch(specs, tmp_path / "local", task="capture", options=options, workers=2, progress=False)
+    on_ray = run_batch(specs, tmp_path / "ray", task="capture", engine=engine, progress=False)
+    local = run_batch(specs, tmp_path / "local", task="capture", workers=2, progress=False)
     assert (on_ray.ok, on_ray.failed) == (local.ok, local.failed) == (2, 1)
     records = {r["input"]: r for r in read_manifest(tmp_path / "ray" / MANIFEST)}
     bad = records[specs[2]]
@@ -95,11 +94,13 @@ def test_capture_batch_on_ray_gives_the_local_engines_bytes_colour_and_depth(eng
         good = records[spec]
         assert good["status"] == "ok" and good["frames"] == 5 and 0 < good["fitted_fraction"] <= 1, good
         assert sorted(good["outputs"]) == ["amc", "asf", "joints"] and "prior_sha256" in good["versions"]
+        assert "keypoints.onnx_sha256" in good["versions"]
         for suffix in (".amc", ".asf", ".joints.json"):
             name = stem + suffix
             assert (tmp_path / "ray" / name).read_bytes() == (tmp_path / "local" / name).read_bytes(), name
         motion = load_amc(tmp_path / "ray" / f"{stem}.amc", load_asf(tmp_path / "ray" / f"{stem}.asf"))
         assert 1 <= motion.n_frames <= 5 and np.isfinite(motion.dofs).all()
+    assert records[specs[0]]["worker"]["models_loaded"] == 1  # the keypoint model, in that worker
 
 
 def test_a_ray_worker_killed_mid_item_loses_and_duplicates_nothing(engine, tmp_path):

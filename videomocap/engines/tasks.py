@@ -139,10 +139,11 @@ def decode_versions(options: dict) -> dict:
 
 def keypoints_for(template: str, input_path: str | os.PathLike) -> str:
     """A per-input keypoints file from ``template``: ``{dir}`` (the input's folder), ``{name}``
-    (its file name) and ``{stem}`` (without the extension) are replaced, and a relative result is
+    (its file name) and ``{stem}`` (without its last extension, as the outputs) are replaced, and a relative result is
     taken from the input's folder: ``"{stem}.keypoints.json"``, ``"{dir}/annotations.json"``."""
     path = Path(input_path)
-    text = template.format(dir=str(path.parent), name=path.name, stem=path.name.split(".")[0])
+    stem = path.name.rsplit(".", 1)[0] if "." in path.name else path.name  # as the outputs' stems
+    text = template.format(dir=str(path.parent), name=path.name, stem=stem)
     return str(path.parent / text) if not Path(text).is_absolute() else text
 
 
@@ -158,6 +159,8 @@ def capture_item(item: dict, options: dict) -> dict:
     kwargs = {k: options[k] for k in ("height_m", "fov_deg", "intrinsics") if options.get(k) is not None}
     if options.get("keypoints_in"):
         kwargs["keypoints_in"] = keypoints_for(str(options["keypoints_in"]), item["input"])
+    elif not capture.is_depth_input(item["input"]):
+        kwargs["detector"] = _tracked_detector()
     if options.get("fps") is not None and Path(item["input"]).is_dir():
         kwargs["fps"] = float(options["fps"])
     summary = capture.capture(item["input"], outputs["amc"], asf=outputs["asf"], joints=outputs["joints"],
@@ -181,6 +184,24 @@ def capture_item(item: dict, options: dict) -> dict:
     timings = {"capture_s": seconds, **extra_timings}
     return {"frames": frames, "fps": fps, "fitted_fraction": counts["fitted"] / frames if frames else 0.0,
             "timings": timings, "outputs": written, "summary": counts}
+
+
+def _tracked_detector():
+    """The keypoint model, loaded once per worker (one ONNX Runtime thread, as every worker has
+    one core), with a fresh ``PersonTracker`` per input: no state crosses from one input to the
+    next, so an input's keypoints do not depend on what its worker ran before."""
+    from videomocap import detection
+    from videomocap.errors import SourceError
+
+    path = Path(detection.MODEL_PATH)
+    try:
+        stamp = path.stat().st_mtime_ns
+        model = worker_cache(("keypoint-model", str(path), stamp), lambda: detection.KeypointDetector(threads=1))
+    except (OSError, ValueError) as error:
+        raise SourceError(f"the keypoint model cannot be loaded ({error}); give keypoints with "
+                          "--option keypoints_in=TEMPLATE") from None
+    tracker = detection.PersonTracker(model)
+    return lambda image: tracker.update(image)
 
 
 def capture_versions(options: dict) -> dict:
