@@ -257,6 +257,7 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="offline only, no live runs")
     parser.add_argument("--clean", action="store_true", help="also fit uncorrupted keypoints")
     parser.add_argument("--real", action="store_true", help="also the real video (needs the keypoint model)")
+    parser.add_argument("--live-only", action="store_true", help="live runs only (latency), no offline")
     args = parser.parse_args(argv)
     report: dict = {
         "clips": args.clips.split(","),
@@ -271,7 +272,8 @@ def main(argv=None) -> int:
         keypoints = corrupt(case["pixels"], case["rng"])
         entry = {}
         for label, prior in (("prior", True), ("no_prior", False)):
-            entry[f"offline_{label}"], _ = run_offline(case, keypoints, prior)
+            if not args.live_only:
+                entry[f"offline_{label}"], _ = run_offline(case, keypoints, prior)
             if not args.quick:
                 entry[f"live_{label}"] = run_live(case, keypoints, prior)
         if args.clean:

@@ -272,11 +272,9 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
     output_amc = Path(output_amc)
     asf_path = Path(asf) if asf else output_amc.with_suffix(".asf")
     for path in (output_amc, asf_path, joints, keypoints, overlay):
-        if path is not None and not Path(path).parent.exists():
-            raise FileNotFoundError(f"no such folder: {Path(path).parent}")
+        if path is not None:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
     given = read_keypoints(keypoints_in) if keypoints_in else None
-    if given is None and detector is None:
-        detector = make_detector()
     run = _capture_live if live else _capture_offline
     return run(spec, output_amc, asf_path, joints=joints, keypoints_out=keypoints, overlay=overlay,
                use_prior=use_prior, height_m=height_m, fov_deg=fov_deg, intrinsics=intrinsics, given=given,
@@ -306,6 +304,8 @@ def _capture_offline(spec, output_amc: Path, asf_path: Path, *, joints, keypoint
     start = time.perf_counter()
     indices, stamps, points = [], [], []
     with _open(spec, source_options) as source:
+        if given is None and detector is None:  # after the source: "no webcam" comes first
+            detector = make_detector()
         size = source.size if source.width else None
         fps = float(source.fps or 30.0)
         source_intrinsics = source.intrinsics
@@ -417,6 +417,8 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
         prior = load_default()
     rows: dict[str, list] = {"index": [], "stamp": [], "kp": [], "camera_dofs": []}
     with _open(spec, source_options) as source:
+        if given is None and detector is None:
+            detector = make_detector()
         fps = float(source.fps or 30.0)
         first = None
         frames = iter(source)
