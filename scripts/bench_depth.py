@@ -68,8 +68,12 @@ def score(folder: Path, use_prior: bool) -> dict:
         "mean_mm": float(1e3 * errors.mean()) if ok.any() else None,
         "within_10cm": float((errors < 0.1).mean()) if ok.any() else None,
         # acceleration over triples of fitted frames (the target is blanked where the fit is missing)
-        "accel_mm": float(1e3 * acceleration_error(np.where(ok[:, None, None], predicted, 0.0),
-                                                   np.where(ok[:, None, None], truth, np.nan)))
+        "accel_mm": float(
+            1e3
+            * acceleration_error(
+                np.where(ok[:, None, None], predicted, 0.0), np.where(ok[:, None, None], truth, np.nan)
+            )
+        )
         if ok.sum() > 3
         else None,
         "fps": summary["fps"],
@@ -110,11 +114,23 @@ def speed(folder: Path, scale: int) -> float:
 
 # Kinect SDK joint -> ASF bone end (person-centric sides in both); spine, hands and feet differ
 # too much in definition to compare
-SDK_TO_ASF = {"head": "head", "shoulder_center": "lowerneck", "hip_center": "root",
-              "left_shoulder": "lclavicle", "left_elbow": "lhumerus", "left_wrist": "lradius",
-              "right_shoulder": "rclavicle", "right_elbow": "rhumerus", "right_wrist": "rradius",
-              "left_hip": "lhipjoint", "left_knee": "lfemur", "left_ankle": "ltibia",
-              "right_hip": "rhipjoint", "right_knee": "rfemur", "right_ankle": "rtibia"}
+SDK_TO_ASF = {
+    "head": "head",
+    "shoulder_center": "lowerneck",
+    "hip_center": "root",
+    "left_shoulder": "lclavicle",
+    "left_elbow": "lhumerus",
+    "left_wrist": "lradius",
+    "right_shoulder": "rclavicle",
+    "right_elbow": "rhumerus",
+    "right_wrist": "rradius",
+    "left_hip": "lhipjoint",
+    "left_knee": "lfemur",
+    "left_ankle": "ltibia",
+    "right_hip": "rhipjoint",
+    "right_knee": "rfemur",
+    "right_ankle": "rtibia",
+}
 
 
 def real(limit: int) -> dict:
@@ -133,7 +149,7 @@ def real(limit: int) -> dict:
             doc = json.loads((folder / "skeleton.json").read_text())
             names = doc["joint_names"]
             # SDK skeleton space (X, Y, Z) is (-X, -Y, Z) in the un-mirrored camera frame (sidecar note)
-            sdk = np.array([f["joints_3d_m"] for f in doc["joints_3d_frame"]]) * [-1.0, -1.0, 1.0]
+            sdk = np.array([f["joints_3d_m"] for f in doc["frames"]]) * [-1.0, -1.0, 1.0]
             ours = track.positions[:, [track.joint_names.index(a) for a in SDK_TO_ASF.values()]]
             theirs = sdk[:, [names.index(k) for k in SDK_TO_ASF]]
             n = min(len(ours), len(theirs))
@@ -142,28 +158,38 @@ def real(limit: int) -> dict:
             sdk_errors.append(error[ok])
             subject = folder.name.split("_")[2]
             legs = summary["bone_lengths_m"]
-            lengths.setdefault(subject, []).append([legs["lfemur"], legs["ltibia"], legs["lhumerus"],
-                                                     legs["lradius"], legs["thorax"]])
-            per.append({"sequence": folder.name, "frames": summary["frames"],
-                        "fraction_fitted": round(summary["fraction_fitted"], 3), "fps": summary["fps"],
-                        "vs_kinect_sdk_mm": round(float(1e3 * error[ok].mean()), 1) if ok.any() else None})
+            lengths.setdefault(subject, []).append(
+                [legs["lfemur"], legs["ltibia"], legs["lhumerus"], legs["lradius"], legs["thorax"]]
+            )
+            per.append(
+                {
+                    "sequence": folder.name,
+                    "frames": summary["frames"],
+                    "fraction_fitted": round(summary["fraction_fitted"], 3),
+                    "fps": summary["fps"],
+                    "vs_kinect_sdk_mm": round(float(1e3 * error[ok].mean()), 1) if ok.any() else None,
+                }
+            )
     spread = [np.std(np.array(v), axis=0).mean() * 1e3 for v in lengths.values() if len(v) > 1]
     errors = np.concatenate(sdk_errors) if sdk_errors else np.zeros(0)
-    return {"sequences": per, "fraction_fitted": float(np.mean([p["fraction_fitted"] for p in per])),
-            "fps": float(np.mean([p["fps"] for p in per if p["fps"]])),
-            "vs_kinect_sdk_mm": float(1e3 * errors.mean()) if len(errors) else None,
-            "vs_kinect_sdk_within_10cm": float((errors < 0.1).mean()) if len(errors) else None,
-            "bone_length_spread_mm_same_subject": float(np.mean(spread)) if spread else None,
-            "note": "lengths are frozen after calibration, so within a sequence they do not change; "
-                    "the spread is the std across sequences of one subject (femur, tibia, humerus, radius, "
-                    "thorax), averaged; the SDK comparison is agreement with another tracker"}
+    return {
+        "sequences": per,
+        "fraction_fitted": float(np.mean([p["fraction_fitted"] for p in per])),
+        "fps": float(np.mean([p["fps"] for p in per if p["fps"]])),
+        "vs_kinect_sdk_mm": float(1e3 * errors.mean()) if len(errors) else None,
+        "vs_kinect_sdk_within_10cm": float((errors < 0.1).mean()) if len(errors) else None,
+        "bone_length_spread_mm_same_subject": float(np.mean(spread)) if spread else None,
+        "note": "lengths are frozen after calibration, so within a sequence they do not change; "
+        "the spread is the std across sequences of one subject (femur, tibia, humerus, radius, "
+        "thorax), averaged; the SDK comparison is agreement with another tracker",
+    }
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--clips", type=int, default=len(CLIPS))
     parser.add_argument("--real", type=int, default=12, help="real sequences to run")
-    parser.add_argument("--only", choices=("real",), help="run one part only")
+    parser.add_argument("--only", choices=("real", "synthetic"), help="run one part only")
     args = parser.parse_args()
     if not DATA.exists():
         print(json.dumps({"error": f"no data at {DATA}"}))
@@ -187,7 +213,8 @@ def main() -> int:
             "fraction_fitted": float(weights.sum() / sum(c["frames"] for c in clips.values())),
         }
     result["speed_fps"] = {"320x240": round(speed(folders[0], 1), 2), "640x480": round(speed(folders[0], 2), 2)}
-    result["real"] = real(args.real)
+    if args.only != "synthetic":
+        result["real"] = real(args.real)
     print(json.dumps(result, indent=1))
     return 0
 

@@ -41,8 +41,14 @@ def frames():
     renderer.set_body(body)
     rng = np.random.default_rng(11)
     scene = scene_triangles(rng, camera, centre * [1, 0, 1])
-    depths = [kinect_depth(renderer.render(camera, body.bone_transforms(d), None, scene, colour=False,
-                                           parts=False).depth, camera.fx, rng) for d in dofs]
+    depths = [
+        kinect_depth(
+            renderer.render(camera, body.bone_transforms(d), None, scene, colour=False, parts=False).depth,
+            camera.fx,
+            rng,
+        )
+        for d in dofs
+    ]
     return depths, intrinsics, fov
 
 
@@ -78,8 +84,9 @@ def test_oni_end_to_end(frames, tmp_path):
         for t, depth in enumerate(depths):
             writer.write(int(t * 1e6 / 30), depth=depth_to_units(depth))
     try:
-        summary = capture_depth(oni, tmp_path / "take.amc", joints=tmp_path / "take.json",
-                                overlay=tmp_path / "take.mp4", progress=False)
+        summary = capture_depth(
+            oni, tmp_path / "take.amc", joints=tmp_path / "take.json", overlay=tmp_path / "take.mp4", progress=False
+        )
     except SourceError as error:  # no libOpenNI2 on this machine
         pytest.skip(f"libOpenNI2 unavailable: {error}")
     _check_outputs(summary, tmp_path, len(depths))
@@ -93,8 +100,14 @@ def test_depth_sequence_without_prior(frames, tmp_path):
     for t, depth in enumerate(depths):
         cv2.imwrite(str(folder / "depth" / f"{t:06d}.png"), depth_to_units(depth))
     intrinsics.to_json(folder / "intrinsics.json", depth_scale_m_per_unit=0.001, invalid_value=0, fps=30.0)
-    summary = capture_depth(folder, tmp_path / "take.amc", joints=tmp_path / "take.json",
-                            overlay=tmp_path / "take.mp4", use_prior=False, progress=False)
+    summary = capture_depth(
+        folder,
+        tmp_path / "take.amc",
+        joints=tmp_path / "take.json",
+        overlay=tmp_path / "take.mp4",
+        use_prior=False,
+        progress=False,
+    )
     _check_outputs(summary, tmp_path, len(depths))
     assert summary["prior"] is False
     # repeatable: the same input gives the same AMC (seeded RANSAC and point sampling)

@@ -45,8 +45,14 @@ def scene():
         frames.append((kinect_depth(out.depth, camera.fx, rng), out.parts))
     intrinsics = CameraIntrinsics(320, 240, 290.0, 290.0, 159.5, 119.5)
     joints = forward_kinematics(skeleton, dofs) @ rotation.T + translation  # camera frame
-    return {"skeleton": skeleton, "body": body, "frames": frames, "intrinsics": intrinsics, "joints": joints,
-            "camera": camera}
+    return {
+        "skeleton": skeleton,
+        "body": body,
+        "frames": frames,
+        "intrinsics": intrinsics,
+        "joints": joints,
+        "camera": camera,
+    }
 
 
 def test_backproject_inverts_the_pinhole():

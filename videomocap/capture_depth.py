@@ -38,8 +38,10 @@ class DepthCaptureSummary(dict):
     def line(self) -> str:
         how = " (stopped by Ctrl-C)" if self["interrupted"] else ""
         fps = f", {self['fps']:.1f} frames/s" if self["fps"] else ""
-        return (f"{self['fitted']}/{self['frames']} depth frames fitted{fps}; {self['amc_frames']} AMC frames"
-                f"{', prior' if self['prior'] else ''}{how}")
+        return (
+            f"{self['fitted']}/{self['frames']} depth frames fitted{fps}; {self['amc_frames']} AMC frames"
+            f"{', prior' if self['prior'] else ''}{how}"
+        )
 
     @property
     def outputs(self) -> dict[str, str]:
@@ -63,8 +65,16 @@ def camera_joints(skeleton: Skeleton, dofs: np.ndarray, world_from_camera: np.nd
     return (world - world_from_camera[:, 3]) @ world_from_camera[:, :3]
 
 
-def draw_overlay(depth: np.ndarray, mask: np.ndarray | None, joints: np.ndarray | None, skeleton: Skeleton,
-                 intrinsics, *, scale: int = 1, label: str = "") -> np.ndarray:
+def draw_overlay(
+    depth: np.ndarray,
+    mask: np.ndarray | None,
+    joints: np.ndarray | None,
+    skeleton: Skeleton,
+    intrinsics,
+    *,
+    scale: int = 1,
+    label: str = "",
+) -> np.ndarray:
     """An RGB ``(H*scale, W*scale, 3) uint8`` image: ``depth (H, W)`` metres shaded (near bright),
     the person ``mask`` tinted, and the skeleton ``joints (J, 3)`` (camera frame) drawn over it."""
     import cv2
@@ -88,16 +98,27 @@ def draw_overlay(depth: np.ndarray, mask: np.ndarray | None, joints: np.ndarray 
             if parent < 0:
                 continue
             name = skeleton.names[j]
-            colour = _LEFT if name.startswith("l") and name != "lowerback" and name != "lowerneck" else (
-                _RIGHT if name.startswith("r") and name != "root" else _CENTRE)
+            colour = (
+                _LEFT
+                if name.startswith("l") and name != "lowerback" and name != "lowerneck"
+                else (_RIGHT if name.startswith("r") and name != "root" else _CENTRE)
+            )
             a = (int(round(u[parent])), int(round(v[parent])))
             b = (int(round(u[j])), int(round(v[j])))
             cv2.line(image, a, b, colour, max(1, scale), cv2.LINE_AA)
         for j in range(len(u)):
             cv2.circle(image, (int(round(u[j])), int(round(v[j]))), max(1, scale), (255, 255, 255), -1, cv2.LINE_AA)
     if label:
-        cv2.putText(image, label, (4, 12 * max(1, scale // 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.35 * scale,
-                    (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(
+            image,
+            label,
+            (4, 12 * max(1, scale // 1)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.35 * scale,
+            (255, 255, 255),
+            1,
+            cv2.LINE_AA,
+        )
     return image
 
 
@@ -109,11 +130,21 @@ def _bound_prior(skeleton: Skeleton):
     return load_default().bind(skeleton)
 
 
-def capture_depth(spec: str | os.PathLike, output_amc: str | os.PathLike, *, asf: str | os.PathLike | None = None,
-                  joints: str | os.PathLike | None = None, overlay: str | os.PathLike | None = None,
-                  use_prior: bool = True, live: bool = False, progress: bool = True,
-                  template: str | os.PathLike | None = None, max_frames: int | None = None,
-                  settings=None, **source_options) -> dict:
+def capture_depth(
+    spec: str | os.PathLike,
+    output_amc: str | os.PathLike,
+    *,
+    asf: str | os.PathLike | None = None,
+    joints: str | os.PathLike | None = None,
+    overlay: str | os.PathLike | None = None,
+    use_prior: bool = True,
+    live: bool = False,
+    progress: bool = True,
+    template: str | os.PathLike | None = None,
+    max_frames: int | None = None,
+    settings=None,
+    **source_options,
+) -> dict:
     """Capture the person in depth source ``spec`` into ``output_amc`` (and its ASF).
 
     ``asf``: where the ASF goes (default: beside the AMC, same stem); ``joints``: a joints JSON
@@ -166,8 +197,9 @@ def capture_depth(spec: str | os.PathLike, output_amc: str | os.PathLike, *, asf
         for t in range(first + 1, n):
             if not fitted[t]:
                 dofs[t] = dofs[t - 1]
-    with acclaim.AmcWriter(output_amc, amc_bone_order(skeleton),
-                           comments=("#!OML:ASF " + asf_path.name, "# videomocap capture_depth")) as writer:
+    with acclaim.AmcWriter(
+        output_amc, amc_bone_order(skeleton), comments=("#!OML:ASF " + asf_path.name, "# videomocap capture_depth")
+    ) as writer:
         for t in range(first, n):
             writer.write_frame(t - first + 1, amc_values(skeleton, dofs[t]))
     save_asf(asf_path, skeleton)
@@ -180,20 +212,39 @@ def capture_depth(spec: str | os.PathLike, output_amc: str | os.PathLike, *, asf
         for t, record in enumerate(records):
             if shown[t]:
                 positions[t] = camera_joints(skeleton, dofs[t], record["world_from_camera"])
-        write_joints_json(joints, JointsTrack(fps, skeleton.names, np.array([r["index"] for r in records], np.int64),
-                                              np.array([r["timestamp"] for r in records]), positions,
-                                              tuple(int(p) for p in skeleton.parents)))
+        write_joints_json(
+            joints,
+            JointsTrack(
+                fps,
+                skeleton.names,
+                np.array([r["index"] for r in records], np.int64),
+                np.array([r["timestamp"] for r in records]),
+                positions,
+                tuple(int(p) for p in skeleton.parents),
+            ),
+        )
     seconds = time.perf_counter() - started
     lengths = {name: round(float(skeleton.lengths[j]), 4) for j, name in enumerate(skeleton.names) if j}
-    return DepthCaptureSummary({
-        "source": str(spec), "frames": n, "fitted": int(fitted.sum()),
-        "fraction_fitted": float(fitted.mean()) if n else 0.0, "amc_frames": max(0, n - first),
-        "seconds": round(seconds, 3), "fps": round(n / frames["fit_seconds"], 2) if frames["fit_seconds"] else None,
-        "amc": str(output_amc), "asf": str(asf_path), "joints": str(joints) if joints else None,
-        "overlay": str(overlay) if overlay else None, "prior": prior_used, "live": bool(live),
-        "interrupted": interrupted, "bone_lengths_m": lengths,
-        "image_size": [intrinsics.width, intrinsics.height] if intrinsics else None,
-    })
+    return DepthCaptureSummary(
+        {
+            "source": str(spec),
+            "frames": n,
+            "fitted": int(fitted.sum()),
+            "fraction_fitted": float(fitted.mean()) if n else 0.0,
+            "amc_frames": max(0, n - first),
+            "seconds": round(seconds, 3),
+            "fps": round(n / frames["fit_seconds"], 2) if frames["fit_seconds"] else None,
+            "amc": str(output_amc),
+            "asf": str(asf_path),
+            "joints": str(joints) if joints else None,
+            "overlay": str(overlay) if overlay else None,
+            "prior": prior_used,
+            "live": bool(live),
+            "interrupted": interrupted,
+            "bone_lengths_m": lengths,
+            "image_size": [intrinsics.width, intrinsics.height] if intrinsics else None,
+        }
+    )
 
 
 def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_frames, tqdm) -> dict:
@@ -222,11 +273,18 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
                 seg = state["segmenter"].segment(frame.depth)
                 result = fitter.fit(seg, intrinsics, frame.depth)
                 out["fit_seconds"] += time.perf_counter() - tick
-                out["records"].append({"index": frame.index, "timestamp": frame.timestamp, "dofs": result.dofs,
-                                       "fitted": result.fitted, "world_from_camera": seg.world_from_camera})
+                out["records"].append(
+                    {
+                        "index": frame.index,
+                        "timestamp": frame.timestamp,
+                        "dofs": result.dofs,
+                        "fitted": result.fitted,
+                        "world_from_camera": seg.world_from_camera,
+                    }
+                )
                 settled = fitter.pop_settled()
                 if settled:  # the start hypothesis that won: its fits for the frames it competed over
-                    for record, fit in zip(out["records"][-len(settled):], settled, strict=True):
+                    for record, fit in zip(out["records"][-len(settled) :], settled, strict=True):
                         record["dofs"], record["fitted"] = fit.dofs, fit.fitted
                 bar.update(1)
                 bar.set_postfix(fitted=sum(r["fitted"] for r in out["records"]))
@@ -235,8 +293,15 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
                     if result.fitted:
                         joints = camera_joints(fitter.skeleton, result.dofs, seg.world_from_camera)
                     scale = 2 if intrinsics.width <= 320 else 1
-                    yield draw_overlay(frame.depth, seg.mask, joints, fitter.skeleton, intrinsics, scale=scale,
-                                       label=f"frame {frame.index}  {'fit' if result.fitted else 'no fit'}")
+                    yield draw_overlay(
+                        frame.depth,
+                        seg.mask,
+                        joints,
+                        fitter.skeleton,
+                        intrinsics,
+                        scale=scale,
+                        label=f"frame {frame.index}  {'fit' if result.fitted else 'no fit'}",
+                    )
         except KeyboardInterrupt:
             out["interrupted"] = True
         finally:
@@ -308,5 +373,5 @@ def _smooth(bound, dofs: np.ndarray, fitted: np.ndarray, fps: float, live: bool)
         if value is not None:
             smoothed.append(value)
     smoothed += denoiser.flush()
-    out[first:first + len(smoothed)] = np.asarray(smoothed)
+    out[first : first + len(smoothed)] = np.asarray(smoothed)
     return out

@@ -43,9 +43,27 @@ from videomocap.skeleton import Skeleton
 
 # The dofs the fitter moves; the others (wrists, hands, fingers, toes) stay at zero: a
 # 320 x 240 depth image does not resolve them.
-FITTED_BONES = ("root", "lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head",
-                "lclavicle", "rclavicle", "lhumerus", "rhumerus", "lradius", "rradius",
-                "lfemur", "rfemur", "ltibia", "rtibia", "lfoot", "rfoot")
+FITTED_BONES = (
+    "root",
+    "lowerback",
+    "upperback",
+    "thorax",
+    "lowerneck",
+    "upperneck",
+    "head",
+    "lclavicle",
+    "rclavicle",
+    "lhumerus",
+    "rhumerus",
+    "lradius",
+    "rradius",
+    "lfemur",
+    "rfemur",
+    "ltibia",
+    "rtibia",
+    "lfoot",
+    "rfoot",
+)
 
 # Bone-length groups (left and right share a scale); bones not listed follow the group named.
 LENGTH_GROUPS: dict[str, tuple[str, ...]] = {
@@ -58,8 +76,7 @@ LENGTH_GROUPS: dict[str, tuple[str, ...]] = {
     "foot": ("lfoot", "rfoot", "ltoes", "rtoes"),
     "clavicle": ("lclavicle", "rclavicle"),
     "upperarm": ("lhumerus", "rhumerus"),
-    "forearm": ("lradius", "rradius", "lwrist", "rwrist", "lhand", "rhand", "lfingers", "rfingers",
-                "lthumb", "rthumb"),
+    "forearm": ("lradius", "rradius", "lwrist", "rwrist", "lhand", "rhand", "lfingers", "rfingers", "lthumb", "rthumb"),
 }
 
 
@@ -72,14 +89,17 @@ def point_cloud(depth: np.ndarray, intrinsics, *, stride: int = 1):
     import open3d as o3d
 
     image = np.nan_to_num(depth, nan=0.0).astype(np.float32)
-    camera = o3d.camera.PinholeCameraIntrinsic(intrinsics.width, intrinsics.height, intrinsics.fx,
-                                               intrinsics.fy, intrinsics.cx, intrinsics.cy)
+    camera = o3d.camera.PinholeCameraIntrinsic(
+        intrinsics.width, intrinsics.height, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
+    )
     return o3d.geometry.PointCloud.create_from_depth_image(
-        o3d.geometry.Image(image), camera, depth_scale=1.0, depth_trunc=20.0, stride=stride)
+        o3d.geometry.Image(image), camera, depth_scale=1.0, depth_trunc=20.0, stride=stride
+    )
 
 
-def fit_plane_ransac(points: np.ndarray, *, threshold: float = 0.025, iterations: int = 300,
-                     min_fraction: float = 0.2, seed: int = 0) -> Plane | None:
+def fit_plane_ransac(
+    points: np.ndarray, *, threshold: float = 0.025, iterations: int = 300, min_fraction: float = 0.2, seed: int = 0
+) -> Plane | None:
     """The dominant plane of ``points (N, 3)`` metres by RANSAC, refined by least squares on
     its inliers; None when it holds under ``min_fraction`` of them. Seeded numpy (open3d's
     ``segment_plane`` is multi-threaded and not repeatable): the same points give the same plane."""
@@ -155,8 +175,14 @@ class CapsuleBody:
         along = np.where(lengths[:, None] > 1e-9, dot / np.maximum(lengths[:, None], 1e-9), 0.0)
         across = local - np.where(lengths[:, None, None] > 1e-9, dot[..., None] * directions[:, None, :], 0.0)
         rest = body.rest_vertices()
-        return cls(skeleton, body.capsule_bones.copy(), along, across, body.capsule_radii.copy(),
-                   float(rest[:, 1].max() - rest[:, 1].min()))
+        return cls(
+            skeleton,
+            body.capsule_bones.copy(),
+            along,
+            across,
+            body.capsule_radii.copy(),
+            float(rest[:, 1].max() - rest[:, 1].min()),
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,8 +253,11 @@ class Kinematics:
             rot = [(c, "xyz".index(ch[1])) for c, ch in chans if ch[0] == "r"]
             if j == 0:  # the root composes in the ASF root order whatever the column order
                 by_axis = {a: c for c, a in rot}
-                rot = [(by_axis[a], a) for a in ("xyz".index(x.lower()) for x in skeleton.root_rotation_order)
-                       if a in by_axis]
+                rot = [
+                    (by_axis[a], a)
+                    for a in ("xyz".index(x.lower()) for x in skeleton.root_rotation_order)
+                    if a in by_axis
+                ]
             for n, (c, a) in enumerate(rot):
                 order[j, n] = c
                 axis_of[j, n] = a
@@ -379,10 +408,13 @@ class _State:
 
 
 def _copy_state(state: _State) -> _State:
-    return replace(state, dofs=None if state.dofs is None else state.dofs.copy(),
-                   velocity=None if state.velocity is None else state.velocity.copy(),
-                   scales=None if state.scales is None else state.scales.copy(),
-                   scale_sum=None if state.scale_sum is None else np.array(state.scale_sum, dtype=float))
+    return replace(
+        state,
+        dofs=None if state.dofs is None else state.dofs.copy(),
+        velocity=None if state.velocity is None else state.velocity.copy(),
+        scales=None if state.scales is None else state.scales.copy(),
+        scale_sum=None if state.scale_sum is None else np.array(state.scale_sum, dtype=float),
+    )
 
 
 class DepthFitter:
@@ -394,8 +426,15 @@ class DepthFitter:
     ``skeleton`` is the template with the fitted lengths (frozen after calibration).
     """
 
-    def __init__(self, template: Skeleton, *, body: Body | None = None, settings: DepthFitSettings | None = None,
-                 pose_term: PoseTerm | None = None, lengths: np.ndarray | None = None):
+    def __init__(
+        self,
+        template: Skeleton,
+        *,
+        body: Body | None = None,
+        settings: DepthFitSettings | None = None,
+        pose_term: PoseTerm | None = None,
+        lengths: np.ndarray | None = None,
+    ):
         self.template = template
         self.settings = settings or DepthFitSettings()
         body = body or Body.from_skeleton(template)
@@ -421,8 +460,9 @@ class DepthFitter:
         strict[np.arange(s.n_joints), np.arange(s.n_joints)] = False
         self._strict_ancestors = strict.astype(np.float64)
         self._translation_slots = np.array([i for i, c in enumerate(self.active) if s.channels[c][1][0] == "t"])
-        self._translation_axes = np.array(["xyz".index(s.channels[c][1][1]) for c in self.active
-                                           if s.channels[c][1][0] == "t"])
+        self._translation_axes = np.array(
+            ["xyz".index(s.channels[c][1][1]) for c in self.active if s.channels[c][1][0] == "t"]
+        )
         self.state = _State()
         self._hypotheses: list[_State] | None = None
         self._hypothesis_frames = 0
@@ -431,18 +471,26 @@ class DepthFitter:
         limits = template.limits[self.active]
         self._low, self._high = limits[:, 0], limits[:, 1]
         self._is_angle = np.array([s.channels[c][1][0] == "r" for c in self.active])
-        stiff = {s.index(n) for n in ("lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head",
-                                      "lclavicle", "rclavicle")}
-        self._rest_std = np.array([np.inf if j == 0 else (self.settings.spine_rest_std if j in stiff
-                                                          else self.settings.rest_std)
-                                   for j in (s.channels[c][0] for c in self.active)])
+        stiff = {
+            s.index(n)
+            for n in ("lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head", "lclavicle", "rclavicle")
+        }
+        self._rest_std = np.array(
+            [
+                np.inf if j == 0 else (self.settings.spine_rest_std if j in stiff else self.settings.rest_std)
+                for j in (s.channels[c][0] for c in self.active)
+            ]
+        )
 
     # -------------------------------------------------------------- lengths
 
     @property
     def calibrating(self) -> bool:
-        return (self._fixed_lengths is None and self.settings.fit_lengths
-                and self.state.calibrated_frames < self.settings.calibration_frames)
+        return (
+            self._fixed_lengths is None
+            and self.settings.fit_lengths
+            and self.state.calibrated_frames < self.settings.calibration_frames
+        )
 
     def lengths(self, scales: np.ndarray | None = None) -> np.ndarray:
         """Bone lengths ``(J,)`` metres for group ``scales (G,)`` (default: the current ones)."""
@@ -485,13 +533,13 @@ class DepthFitter:
         parents = self.template.parents[bones]
         starts = np.where((parents >= 0)[:, None], positions[np.maximum(parents, 0)], positions[0])
         dirs = self.template.directions[bones]
-        local = (cb.along[..., None] * (lengths[bones][:, None, None] * dirs[:, None, :])
-                 + girth * cb.across)  # (C, 2, 3)
+        local = (
+            cb.along[..., None] * (lengths[bones][:, None, None] * dirs[:, None, :]) + girth * cb.across
+        )  # (C, 2, 3)
         ends = starts[:, None, :] + np.einsum("cij,cej->cei", rotations[bones], local)
         return positions, rotations, axes, pivots, ends
 
-    def _point_jacobian(self, q, bone, along, across_rot, positions, rotations, axes, pivots, lengths,
-                        with_lengths):
+    def _point_jacobian(self, q, bone, along, across_rot, positions, rotations, axes, pivots, lengths, with_lengths):
         """d q / d params for points ``q (N, 3)`` on bones ``bone (N,)``: ``(N, P, 3)``."""
         active = self.active
         joint = self.kinematics.joint_of_column[active]
@@ -527,8 +575,9 @@ class DepthFitter:
         rows, jacs = [], []
 
         if self.settings.model == "surface":
-            return self._surface_residuals(x, ctx, with_jacobian, dofs, lengths, girth, calibrate,
-                                           positions, rotations, axes, pivots)
+            return self._surface_residuals(
+                x, ctx, with_jacobian, dofs, lengths, girth, calibrate, positions, rotations, axes, pivots
+            )
         # data: point to nearest capsule surface
         points = ctx["points"]
         e0, e1 = ends[:, 0], ends[:, 1]
@@ -557,8 +606,9 @@ class DepthFitter:
             across = (1 - tt)[:, None] * self.capsules.across[cap, 0] + tt[:, None] * self.capsules.across[cap, 1]
             across_rot = np.einsum("nij,nj->ni", rotations[bone], across)
             q = closest[n_idx, cap]
-            dq = self._point_jacobian(q, bone, along, across_rot, positions, rotations, axes, pivots, lengths,
-                                      calibrate)
+            dq = self._point_jacobian(
+                q, bone, along, across_rot, positions, rotations, axes, pivots, lengths, calibrate
+            )
             jac = -np.einsum("npi,ni->np", dq, normal)
             if calibrate:
                 jac[:, -1] -= self.capsules.radii[cap]
@@ -602,7 +652,7 @@ class DepthFitter:
             hw = np.sqrt(np.where(a < 0.05, 1.0, 0.05 / np.maximum(a, 1e-9)))
             rows.append(res * s * hw)
         if len(sel_free):
-            res = (cam[sel_free, 2] - observed[sel_free] + st.free_space_margin)
+            res = cam[sel_free, 2] - observed[sel_free] + st.free_space_margin
             s = np.sqrt(st.data_weight / n_samples) / st.free_space_std
             rows.append(res * s)
         if with_jacobian and (len(sel_sil) or len(sel_free)):
@@ -613,8 +663,9 @@ class DepthFitter:
             along = (1 - tt) * self.capsules.along[cap, 0] + tt * self.capsules.along[cap, 1]
             across = (1 - tt)[:, None] * self.capsules.across[cap, 0] + tt[:, None] * self.capsules.across[cap, 1]
             across_rot = np.einsum("nij,nj->ni", rotations[bone], across)
-            dq = self._point_jacobian(front[sel], bone, along, across_rot, positions, rotations, axes, pivots,
-                                      lengths, calibrate)
+            dq = self._point_jacobian(
+                front[sel], bone, along, across_rot, positions, rotations, axes, pivots, lengths, calibrate
+            )
             if calibrate:
                 dq[:, -1, :] -= self.capsules.radii[cap][:, None] * view[sel]
             dcam = np.einsum("npi,ij->npj", dq, R)  # d(camera coords)
@@ -630,8 +681,9 @@ class DepthFitter:
 
         return self._regularisers(x, ctx, with_jacobian, dofs, calibrate, rows, jacs)
 
-    def _surface_residuals(self, x, ctx, with_jacobian, dofs, lengths, girth, calibrate, positions, rotations,
-                           axes, pivots):
+    def _surface_residuals(
+        self, x, ctx, with_jacobian, dofs, lengths, girth, calibrate, positions, rotations, axes, pivots
+    ):
         """The data, free-space and silhouette terms on the body surface (``SurfaceModel``):
         point-to-plane distances from each observed point to its nearest camera-facing vertex."""
         from scipy.spatial import cKDTree
@@ -667,8 +719,9 @@ class DepthFitter:
         rows.append(plane * scale)
         rows.append((diff * (tangent * scale)[:, None]).ravel())
         if with_jacobian:
-            dq = self._point_jacobian(verts[v], bones[v], sm.along[v], across_rot[v], positions, rotations, axes,
-                                      pivots, lengths, calibrate)
+            dq = self._point_jacobian(
+                verts[v], bones[v], sm.along[v], across_rot[v], positions, rotations, axes, pivots, lengths, calibrate
+            )
             if calibrate:
                 dq[:, -1, :] = across_rot[v]
             jacs.append(-np.einsum("npi,ni->np", dq, n) * scale[:, None])
@@ -711,8 +764,18 @@ class DepthFitter:
             rows.append(res_free * s_free * fw)
         if with_jacobian and (len(sel_sil) or len(sel_free)):
             sel = samples[np.concatenate([sel_sil, sel_free])]
-            dq = self._point_jacobian(verts[sel], bones[sel], sm.along[sel], across_rot[sel], positions, rotations,
-                                      axes, pivots, lengths, calibrate)
+            dq = self._point_jacobian(
+                verts[sel],
+                bones[sel],
+                sm.along[sel],
+                across_rot[sel],
+                positions,
+                rotations,
+                axes,
+                pivots,
+                lengths,
+                calibrate,
+            )
             if calibrate:
                 dq[:, -1, :] = across_rot[sel]
             dcam = np.einsum("npi,ij->npj", dq, Rw)
@@ -760,8 +823,7 @@ class DepthFitter:
         residual = np.concatenate(rows)
         if not with_jacobian:
             return residual, None
-        jacobian = np.concatenate([j if j.shape[1] == P else np.pad(j, ((0, 0), (0, P - j.shape[1])))
-                                   for j in jacs])
+        jacobian = np.concatenate([j if j.shape[1] == P else np.pad(j, ((0, 0), (0, P - j.shape[1]))) for j in jacs])
         return residual, jacobian
 
     def _solve(self, x, ctx, iterations, free=None):
@@ -806,9 +868,14 @@ class DepthFitter:
         mask = ndimage.binary_dilation(seg.mask, iterations=2)
         _, (nearest_rows, nearest_cols) = ndimage.distance_transform_edt(~mask, return_indices=True)
         return {
-            "points": world, "world_from_camera": T, "camera_world": T[:, 3].copy(),
-            "intrinsics": intrinsics, "depth": depth, "mask_dilated": mask,
-            "nearest_rows": nearest_rows, "nearest_cols": nearest_cols,
+            "points": world,
+            "world_from_camera": T,
+            "camera_world": T[:, 3].copy(),
+            "intrinsics": intrinsics,
+            "depth": depth,
+            "mask_dilated": mask,
+            "nearest_rows": nearest_rows,
+            "nearest_cols": nearest_cols,
         }
 
     def _a_pose(self) -> np.ndarray:

@@ -64,8 +64,9 @@ def pixel_rays(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
-def backproject(depth: np.ndarray, intrinsics: CameraIntrinsics, mask: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+def backproject(
+    depth: np.ndarray, intrinsics: CameraIntrinsics, mask: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame points of a depth image: ``depth (H, W)`` metres (NaN = none) and an optional
     ``mask (H, W) bool`` give ``(points (N, 3) float64 metres, pixels (N, 2) int (u, v))`` for the
     valid (and masked) pixels, row-major."""
@@ -99,8 +100,10 @@ def depth_edges(depth: np.ndarray, relative: float = 0.03, absolute: float = 0.0
     z = np.where(np.isfinite(depth), depth, np.inf)
     edge = np.zeros(depth.shape, dtype=bool)
     with np.errstate(invalid="ignore"):
-        steps = ((np.abs(np.diff(z, axis=1)), np.s_[:, :-1], np.s_[:, 1:]),
-                 (np.abs(np.diff(z, axis=0)), np.s_[:-1, :], np.s_[1:, :]))
+        steps = (
+            (np.abs(np.diff(z, axis=1)), np.s_[:, :-1], np.s_[:, 1:]),
+            (np.abs(np.diff(z, axis=0)), np.s_[:-1, :], np.s_[1:, :]),
+        )
     for dz, a, b in steps:
         near = np.minimum(z[a], z[b])
         jump = ~(dz <= absolute + relative * near)  # inf - inf is NaN: a jump too
@@ -138,8 +141,9 @@ class BackgroundModel:
                 # only a few pixels in: a far source (a side wall) says nothing about what is
                 # behind the person
                 near = distance <= self.fill_pixels
-                self._filled = np.where(np.isfinite(self.depth), self.depth,
-                                        np.where(near, self.depth[rows, cols], np.nan))
+                self._filled = np.where(
+                    np.isfinite(self.depth), self.depth, np.where(near, self.depth[rows, cols], np.nan)
+                )
         return self._filled
 
     def is_background(self, depth: np.ndarray) -> np.ndarray:
@@ -173,10 +177,17 @@ class PersonSegmenter:
     to them. ``min_points``: the fewest pixels a person may have.
     """
 
-    def __init__(self, intrinsics: CameraIntrinsics, *,
-                 floor_finder: Callable[[np.ndarray], Plane | None] | None = None,
-                 background: bool = True, floor_tolerance: float = 0.04, radius: float = 0.75,
-                 min_points: int = 150, floor_attempts: int = 15):
+    def __init__(
+        self,
+        intrinsics: CameraIntrinsics,
+        *,
+        floor_finder: Callable[[np.ndarray], Plane | None] | None = None,
+        background: bool = True,
+        floor_tolerance: float = 0.04,
+        radius: float = 0.75,
+        min_points: int = 150,
+        floor_attempts: int = 15,
+    ):
         self.intrinsics = intrinsics
         self.floor_finder = floor_finder
         self.floor: Plane | None = None
@@ -283,8 +294,9 @@ class PersonSegmenter:
                 out |= height <= self.floor_tolerance
         return out
 
-    def _choose(self, depth: np.ndarray, labels: np.ndarray, count: int, fx: np.ndarray, fy: np.ndarray
-                ) -> tuple[np.ndarray, bool]:
+    def _choose(
+        self, depth: np.ndarray, labels: np.ndarray, count: int, fx: np.ndarray, fy: np.ndarray
+    ) -> tuple[np.ndarray, bool]:
         sizes = np.bincount(labels.ravel(), minlength=count + 1)
         rows, cols = np.nonzero(labels)
         lab = labels[rows, cols]
