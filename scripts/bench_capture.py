@@ -213,6 +213,8 @@ def speed_on_sample(tmp: Path) -> dict:
             "fps": round(summary.fps, 2),
             "fitted": summary.fitted,
         }
+        if live:  # frames/s once running (model loading and the body's set-up excluded)
+            out["live"]["steady_fps"] = round((summary.frames - 1) / max(summary.loop_seconds, 1e-9), 2)
     return out
 
 

@@ -49,6 +49,7 @@ class CaptureSummary:
     failures: int = 0
     reinitialised: int = 0
     seconds: float = 0.0
+    loop_seconds: float = 0.0  # live: from the first frame on (start-up excluded)
     interrupted: bool = False
     live: bool = False
     outputs: dict[str, str] = field(default_factory=dict)
@@ -479,6 +480,7 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
 
         def images():
             bar = _bar(max_frames or source.frame_count, progress, "capture")
+            state["loop_start"] = time.perf_counter()
             try:
                 frame = first
                 while frame is not None:
@@ -516,6 +518,7 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
             else:
                 writer.abort()
                 raise
+    summary.loop_seconds = time.perf_counter() - state.get("loop_start", start)
     summary.outputs.update(amc=str(output_amc), asf=str(asf_path))
     summary.failures = summary.frames - summary.fitted
     n = len(rows["camera_dofs"])

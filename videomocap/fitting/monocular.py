@@ -94,9 +94,10 @@ class FitSettings:
     lost_error: float = 4.0
 
 
-# Live capture: fewer iterations, a restart every 8th frame and one limb's flip every 3rd
-# (about 8 landmark evaluations per frame on average instead of ~70 offline).
-LIVE_SETTINGS = FitSettings(iterations=3, restart_every=8, flip_every=3, flip_one_at_a_time=True)
+# Live capture: fewer iterations, a restart every 10th frame and one limb's flip every 5th
+# (about 6 landmark evaluations per frame on average instead of ~70 offline).
+LIVE_SETTINGS = FitSettings(iterations=3, restart_every=10, flip_every=5, flip_iterations=4, flip_one_at_a_time=True,
+                            search_iterations=12)
 
 
 @dataclass
@@ -569,7 +570,7 @@ class MonocularFitter:
         w = np.sqrt(weights) * robust
         rows = [(e * w[:, None])[seen].ravel()]
         jrows = [((duv / sigma) * w[:, None, None])[seen].reshape(-1, self.n_params)] if jacobian else []
-        robust_error = float(np.median(norm[seen])) if seen.any() else float("inf")
+        robust_error = None  # the median error is computed once per solve (_reprojection_error)
         if linear_prior is not None:
             r0, j0, x0 = linear_prior
             rows.append(r0 + j0 @ (x - x0))
