@@ -147,7 +147,7 @@ def test_depth_inputs_are_routed_to_the_depth_pipeline(tmp_path):
 
 
 def test_no_input_and_no_webcam_says_so(tmp_path, capsys):
-    code = main(["capture", "-o", str(tmp_path / "x.amc")])
+    code = main(["capture", "-o", str(tmp_path / "x.amc"), "--max-frames", "1"])
     err = capsys.readouterr().err
     if code == 0:  # a machine with a webcam
         return
