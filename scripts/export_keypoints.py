@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from videomocap.body import KEYPOINT_NAMES
-from videomocap.keypoint_model.network import MEAN, STD, KeypointNet
+from videomocap.keypoint_model.network import MEAN, STD, HeatmapNet, KeypointNet
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -58,9 +58,13 @@ class Exported(torch.nn.Module):
         return self.net(image)
 
 
-def build(config: dict) -> KeypointNet:
-    return KeypointNet(height=int(config["height"]), width=int(config["width"]),
-                       widths=tuple(int(w) for w in str(config["widths"]).split(",")), hidden=int(config["hidden"]))
+def build(config: dict) -> torch.nn.Module:
+    widths = tuple(int(w) for w in str(config["widths"]).split(","))
+    if config.get("head", "simcc") == "heatmap":
+        return HeatmapNet(height=int(config["height"]), width=int(config["width"]), widths=widths,
+                          hidden=int(config["hidden"]))
+    return KeypointNet(height=int(config["height"]), width=int(config["width"]), widths=widths,
+                       hidden=int(config["hidden"]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,14 +85,17 @@ def main(argv: list[str] | None = None) -> int:
     tmp = out.with_name(f".{out.name}.tmp")
     x = torch.rand(1, 3, net.height, net.width) * 255
     wrapper = Exported(net).eval()  # export restores the wrapper's mode afterwards: keep it eval
+    heatmap = isinstance(net, HeatmapNet)
+    output_names = ["heatmaps"] if heatmap else ["simcc_x", "simcc_y"]
     torch.onnx.export(wrapper, (x,), str(tmp), opset_version=17, dynamo=False, input_names=["image"],
-                      output_names=["simcc_x", "simcc_y"])
+                      output_names=output_names)
     import onnxruntime as ort
 
     session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
     net.eval()
     with torch.no_grad():
-        ref = [t.numpy() for t in net(x)]
+        ref = net(x)
+        ref = [ref.numpy()] if heatmap else [t.numpy() for t in ref]
     got = session.run(None, {"image": x.numpy()})
     diff = max(float(np.abs(a - b).max()) for a, b in zip(ref, got, strict=True))
     if diff > 1e-3:
@@ -99,29 +106,26 @@ def main(argv: list[str] | None = None) -> int:
     if log_path.exists():
         evals = [json.loads(line) for line in log_path.read_text().splitlines() if '"eval"' in line]
     sidecar = {
-        "what": "videomocap 2D keypoint network: ShuffleNetV2 (width 0.5-like, hand-written, no pretrained weights) "
-                "+ SimCC head; one person per crop",
+        "what": "videomocap 2D keypoint network: ShuffleNetV2 (0.5x widths, hand-written, no pretrained weights) "
+                f"+ {'heatmap (stride 8)' if heatmap else 'SimCC'} head; one person per crop",
         "joint_names": list(KEYPOINT_NAMES),
         "input": {"name": "image", "shape": [1, 3, net.height, net.width], "height": net.height, "width": net.width,
                   "dtype": "float32", "layout": "NCHW RGB, 0..255 (not normalised: the model subtracts the mean "
                   "and divides by the std inside)", "normalisation_inside_model": {"mean": MEAN, "std": STD},
                   "crop": "the person box (x0, y0, x1, y1) grown to the input aspect, then 1.25x, mapped by "
                           "videomocap.detection.roi_affine (edges onto pixel edges), bilinear, black border"},
-        "outputs": {"simcc_x": [1, len(KEYPOINT_NAMES), int(net.width * net.split)],
-                    "simcc_y": [1, len(KEYPOINT_NAMES), int(net.height * net.split)]},
-        "decoding": {"method": "simcc", "split_ratio": net.split, "peak": "argmax of softmax, sub-bin parabola "
-                     "through the log-probabilities at the peak and its neighbours; coordinate = bin / split_ratio "
-                     "input pixels", "confidence": "sqrt(mass_x * mass_y), the softmax mass within 8 bins of each "
-                     "peak", "label_sigma_bins": config.get("sigma")},
+        "outputs": outputs_layout(net),
+        "decoding": decoding_layout(net, config),
         "opset": 17,
         "sha256": sha256(out),
         "bytes": out.stat().st_size,
         "parameters": int(sum(p.numel() for p in net.parameters())),
         "onnxruntime_vs_torch_max_abs": diff,
         "training": {
-            "command": "python scripts/render_keypoint_shard.py --split val --subjects 03,17,29 --count 600 --seed 2 "
-                       "-o build/kp_synth/val && python scripts/render_keypoint_shard.py --split train --count 8000 "
-                       "--seed 1 -o build/kp_synth/train && python " + " ".join(config_argv(config)),
+            "command": "python scripts/render_keypoint_shard.py --split val --subjects 03,17,29 --count 600 "
+                       "--seed 2 -o build/kp_synth/val && python scripts/render_keypoint_shard.py --split train "
+                       "--count 8000 --seed 1 -o build/kp_synth/train && OMP_WAIT_POLICY=PASSIVE python "
+                       + " ".join(config_argv(config)),
             "config": config, "step": state.get("step"), "selected_by": "LSP val PCK@0.2 (real_train/lsp val)",
             "selected_eval": state.get("record"), "evals": evals,
             "data": TRAINING_DATA,
@@ -142,9 +146,29 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def outputs_layout(net) -> dict:
+    k = len(KEYPOINT_NAMES)
+    if isinstance(net, HeatmapNet):
+        return {"heatmaps": [1, k, net.height // net.stride, net.width // net.stride]}
+    return {"simcc_x": [1, k, int(net.width * net.split)], "simcc_y": [1, k, int(net.height * net.split)]}
+
+
+def decoding_layout(net, config: dict) -> dict:
+    if isinstance(net, HeatmapNet):
+        return {"method": "heatmap", "stride": net.stride, "cell_centre": "cell (i, j) is centred on input pixel "
+                "(stride*j + (stride-1)/2, stride*i + (stride-1)/2)", "peak": "argmax of the spatial softmax, "
+                "parabola through the log-probabilities along its row and column", "confidence": "softmax mass "
+                "within 2 cells of the peak", "label_sigma_cells": config.get("sigma"),
+                "flip_test": "videomocap.detection averages the mirrored crop's probabilities (left/right swapped)"}
+    return {"method": "simcc", "split_ratio": net.split, "peak": "argmax of softmax, sub-bin parabola "
+            "through the log-probabilities at the peak and its neighbours; coordinate = bin / split_ratio "
+            "input pixels", "confidence": "sqrt(mass_x * mass_y), the softmax mass within 8 bins of each "
+            "peak", "label_sigma_bins": config.get("sigma")}
+
+
 def config_argv(config: dict) -> list[str]:
     argv = ["scripts/train_keypoints.py"]
-    for key in ("out", "minutes", "eval_minutes", "threads", "height", "width", "seed"):
+    for key in ("out", "head", "sigma", "hidden", "minutes", "eval_minutes", "threads", "height", "width", "seed"):
         argv += [f"--{key.replace('_', '-')}", str(config[key])]
     return argv
 

@@ -1,4 +1,4 @@
-"""Train the keypoint network (ShuffleNetV2 + SimCC, ``videomocap.keypoint_model``) on CPU.
+"""Train the keypoint network (ShuffleNetV2 + SimCC or heatmap head, ``videomocap.keypoint_model``) on CPU.
 
 ``python scripts/train_keypoints.py --out build/kp_train --minutes 70`` trains on the real
 annotated photographs of ``real_train`` (train splits; mapped by name, Buffy with a left/right
@@ -27,9 +27,16 @@ import numpy as np
 import torch
 
 from videomocap.body import data_root
-from videomocap.detection import decode_simcc
+from videomocap.detection import decode_heatmaps, decode_simcc
 from videomocap.keypoint_model import data
-from videomocap.keypoint_model.network import KeypointNet, simcc_loss, simcc_targets
+from videomocap.keypoint_model.network import (
+    HeatmapNet,
+    KeypointNet,
+    heatmap_loss,
+    heatmap_targets,
+    simcc_loss,
+    simcc_targets,
+)
 from videomocap.keypoint_model.pck import pck
 
 
@@ -65,13 +72,20 @@ class Window(torch.utils.data.Sampler):
 
 
 def batch_loss(model, images, keypoints, symmetric, sigma):
+    mask = (keypoints[..., 2] > 0).float()
+    flip = torch.from_numpy(data.FLIP)
+    if isinstance(model, HeatmapNet):
+        logits = model(images)
+        target = heatmap_targets(keypoints[..., :2], model.height, model.width, model.stride, sigma[0])
+        loss = (heatmap_loss(logits, target) * mask).sum(1)
+        if symmetric.any():  # image-side left/right: the better of the two assignments
+            swapped = (heatmap_loss(logits, target[:, flip]) * mask[:, flip]).sum(1)
+            loss = torch.where(symmetric, torch.minimum(loss, swapped), loss)
+        return loss.sum() / mask.sum().clamp_min(1.0)
     logits_x, logits_y = model(images)
     tx, ty = simcc_targets(keypoints[..., :2], model.width, model.height, model.split, sigma)
-    mask = (keypoints[..., 2] > 0).float()
-    per_kp = simcc_loss(logits_x, logits_y, tx, ty) * mask  # (B, K)
-    loss = per_kp.sum(1)
+    loss = (simcc_loss(logits_x, logits_y, tx, ty) * mask).sum(1)
     if symmetric.any():  # image-side left/right: the better of the two assignments
-        flip = torch.from_numpy(data.FLIP)
         swapped = (simcc_loss(logits_x, logits_y, tx[:, flip], ty[:, flip]) * mask[:, flip]).sum(1)
         loss = torch.where(symmetric, torch.minimum(loss, swapped), loss)
     return loss.sum() / mask.sum().clamp_min(1.0)
@@ -84,6 +98,9 @@ def predict(model, crops: np.ndarray, batch: int = 64) -> np.ndarray:
     out = []
     for i in range(0, len(crops), batch):
         x = torch.from_numpy(crops[i:i + batch]).permute(0, 3, 1, 2).float()
+        if isinstance(model, HeatmapNet):
+            out += [decode_heatmaps(h.numpy(), model.stride) for h in model(x)]
+            continue
         lx, ly = model(x)
         out += [decode_simcc(a.numpy(), b.numpy(), model.split) for a, b in zip(lx, ly, strict=True)]
     model.train()
@@ -93,6 +110,16 @@ def predict(model, crops: np.ndarray, batch: int = 64) -> np.ndarray:
 def eval_set(people, size):
     crops, kps = zip(*[data.augment(p, None, size, [], train=False) for p in people], strict=True)
     return np.stack(crops), np.stack(kps)
+
+
+def build_model(config: dict) -> torch.nn.Module:
+    """The network a run's ``config`` (its arguments) describes."""
+    widths = tuple(int(w) for w in str(config["widths"]).split(","))
+    if config.get("head", "simcc") == "heatmap":
+        return HeatmapNet(height=int(config["height"]), width=int(config["width"]), widths=widths,
+                          hidden=int(config["hidden"]))
+    return KeypointNet(height=int(config["height"]), width=int(config["width"]), widths=widths,
+                       hidden=int(config["hidden"]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--width", type=int, default=144)
     parser.add_argument("--widths", default="24,48,96,192")
     parser.add_argument("--hidden", type=int, default=192)
-    parser.add_argument("--sigma", type=float, default=4.0, help="label sigma in bins")
+    parser.add_argument("--head", choices=("simcc", "heatmap"), default="simcc")
+    parser.add_argument("--sigma", type=float, default=4.0, help="label sigma in SimCC bins or heatmap cells")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--workers", type=int, default=1)
@@ -137,8 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     synth_val = None
     if Path(args.synth_val, "labels.npz").exists():
         synth_val = eval_set(data.load_synth_shard(args.synth_val)[:300], size)
-    model = KeypointNet(height=args.height, width=args.width, widths=tuple(int(w) for w in args.widths.split(",")),
-                        hidden=args.hidden)
+    model = build_model(vars(args))
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     step, elapsed, best = 0, 0.0, -1.0
     if not args.no_resume and (out / "last.pt").exists():

@@ -10,10 +10,11 @@ the confidence drops. ``detect_video(source)`` iterates ``(frame, keypoints)``.
 
 Geometry: a region of interest is ``(centre (2,), size (2,) = (w, h))`` in pixels of the image
 (pixel (0, 0) is the centre of the top-left pixel, DESIGN.md); ``roi_affine`` maps image pixels
-to network-input pixels. The network (``models/keypoints.onnx``, see its sidecar) is SimCC:
-per keypoint, a distribution over ``split`` bins per input pixel along x and along y;
-``decode_simcc`` takes the peak with a sub-bin parabola through the log-probabilities (exact for
-a Gaussian peak) and a confidence from the probability mass near the peak.
+to network-input pixels. The network (``models/keypoints.onnx``, see its sidecar) gives per
+keypoint either a heatmap (a spatial distribution at a stride of the input: ``decode_heatmaps``)
+or SimCC vectors (a distribution over ``split`` bins per input pixel along x and along y:
+``decode_simcc``); either way the peak is refined by a parabola through the log-probabilities
+(exact for a Gaussian peak) and the confidence is the probability mass near the peak.
 """
 
 from __future__ import annotations
@@ -92,6 +93,36 @@ def decode_simcc(logits_x: np.ndarray, logits_y: np.ndarray, split: float) -> np
     return np.stack([bx / split, by / split, np.sqrt(mx * my)], axis=1)
 
 
+def heatmap_peaks(prob: np.ndarray, stride: int) -> np.ndarray:
+    """Spatial probabilities ``(K, h, w)`` (each summing to 1) -> ``(K, 3)``: x, y in input
+    pixels (cell (i, j) is centred on ``(stride * j + (stride - 1) / 2, stride * i + ...)``),
+    the peak refined by a parabola through the log-probabilities along its row and its column
+    (exact for a Gaussian peak), and the confidence: the probability within 2 cells of it."""
+    k, h, w = prob.shape
+    flat = prob.reshape(k, -1).argmax(axis=1)
+    i, j = flat // w, flat % w
+    rows = np.arange(k)
+    logp = np.log(np.maximum(prob, 1e-30))
+
+    def offset(a, m, b, inner):
+        curvature = a - 2 * m + b
+        ok = inner & (curvature < 0)
+        return np.clip(np.where(ok, 0.5 * (a - b) / np.where(ok, curvature, -1.0), 0.0), -0.5, 0.5)
+
+    m = logp[rows, i, j]
+    dx = offset(logp[rows, i, np.maximum(j - 1, 0)], m, logp[rows, i, np.minimum(j + 1, w - 1)], (j > 0) & (j < w - 1))
+    dy = offset(logp[rows, np.maximum(i - 1, 0), j], m, logp[rows, np.minimum(i + 1, h - 1), j], (i > 0) & (i < h - 1))
+    padded = np.pad(prob, ((0, 0), (2, 2), (2, 2)))
+    mass = np.array([padded[r, i[r]:i[r] + 5, j[r]:j[r] + 5].sum() for r in rows])
+    return np.stack([stride * (j + dx) + (stride - 1) / 2, stride * (i + dy) + (stride - 1) / 2, mass], axis=1)
+
+
+def decode_heatmaps(logits: np.ndarray, stride: int) -> np.ndarray:
+    """Heatmap logits ``(K, h, w)`` -> ``(K, 3)`` (spatial softmax, then ``heatmap_peaks``)."""
+    k, h, w = logits.shape
+    return heatmap_peaks(_softmax(np.asarray(logits, np.float64).reshape(k, -1)).reshape(k, h, w), stride)
+
+
 # ----------------------------------------------------------------------------- the model
 
 
@@ -114,6 +145,9 @@ _DRAWN = [("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"), ("left
           ("nose", "right_eye"), ("left_eye", "left_ear"), ("right_eye", "right_ear")]
 LIMB_PAIRS = [(KEYPOINT_NAMES.index(a), KEYPOINT_NAMES.index(b)) for a, b in _DRAWN]
 # points that score a detection (torso, limbs, head): not the small face and foot points
+# each keypoint's mirror image (left <-> right)
+FLIP_INDEX = np.array([KEYPOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
+                       for n in KEYPOINT_NAMES])
 _SCORED = np.array([KEYPOINT_NAMES.index(n) for n in KEYPOINT_NAMES[5:17] + ("neck", "head_top", "nose")])
 
 
@@ -143,10 +177,11 @@ class KeypointDetector:
     ``rgb (H, W, 3) uint8`` and confidence in [0, 1], ``KEYPOINT_NAMES`` order; ``roi`` is a
     person box ``(x0, y0, x1, y1)`` pixels (grown 1.25 x as in training), or None to search the
     whole image. ``track(rgb)`` is the same for consecutive video frames (an internal
-    ``PersonTracker``). Raises ``FileNotFoundError`` naming a missing model or sidecar.
+    ``PersonTracker``). ``flip_test``: also run the mirrored crop and average (two passes).
+    Raises ``FileNotFoundError`` naming a missing model or sidecar.
     """
 
-    def __init__(self, model_path: str | Path | None = None, threads: int = 2) -> None:
+    def __init__(self, model_path: str | Path | None = None, threads: int = 2, flip_test: bool = True) -> None:
         import onnxruntime as ort
 
         self.model_path = Path(model_path) if model_path is not None else MODEL_PATH
@@ -160,13 +195,22 @@ class KeypointDetector:
         options.inter_op_num_threads = 1
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         options.log_severity_level = 3
+        # no busy-waiting threads: on 2 shared cores they starve the video decoder (measured 2-4x slower)
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options.add_session_config_entry("session.inter_op.allow_spinning", "0")
         self.session = ort.InferenceSession(str(self.model_path), options, providers=["CPUExecutionProvider"])
         layout = self.sidecar["input"]
         self.input_name = layout["name"]
         self.input_hw = (int(layout["height"]), int(layout["width"]))
-        self.split = float(self.sidecar["decoding"]["split_ratio"])
+        decoding = self.sidecar["decoding"]
+        self.method = decoding["method"]
+        if self.method not in ("simcc", "heatmap"):
+            raise ValueError(f"{self.model_path}: unknown decoding method {self.method!r}")
+        self.split = float(decoding.get("split_ratio", 0.0))
+        self.stride = int(decoding.get("stride", 0))
         self.aspect = self.input_hw[1] / self.input_hw[0]
         self._tracker: PersonTracker | None = None
+        self.flip_test = bool(flip_test)
 
     def infer(self, rgb: np.ndarray, centre: np.ndarray, size: np.ndarray) -> np.ndarray:
         """One pass on the region ``size = (w, h)`` around ``centre`` (pixels; aspect as the
@@ -177,11 +221,41 @@ class KeypointDetector:
         crop = cv2.warpAffine(np.asarray(rgb), matrix, (self.input_hw[1], self.input_hw[0]), flags=cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
         x = np.ascontiguousarray(crop.transpose(2, 0, 1)[None], dtype=np.float32)
-        logits_x, logits_y = self.session.run(None, {self.input_name: x})
-        kp = decode_simcc(logits_x[0], logits_y[0], self.split)
+        outputs = self.session.run(None, {self.input_name: x})
+        if self.method == "heatmap":
+            prob = self._heatmap_probabilities(outputs[0][0])
+            if self.flip_test:
+                (flipped,) = self.session.run(None, {self.input_name: np.ascontiguousarray(x[..., ::-1])})
+                # cell j of the mirror is cell w-1-j here (the input width is a multiple of the stride)
+                prob = 0.5 * (prob + self._heatmap_probabilities(flipped[0][FLIP_INDEX][..., ::-1]))
+            kp = heatmap_peaks(prob, self.stride)
+        elif self.flip_test:
+            kp = self._flip_averaged(x, outputs[0][0], outputs[1][0])
+        else:
+            kp = decode_simcc(outputs[0][0], outputs[1][0], self.split)
         inverse = invert_affine(matrix)
         kp[:, :2] = kp[:, :2] @ inverse[:, :2].T + inverse[:, 2]
         return kp
+
+    @staticmethod
+    def _heatmap_probabilities(logits: np.ndarray) -> np.ndarray:
+        k, h, w = logits.shape
+        return _softmax(np.asarray(logits, np.float64).reshape(k, -1)).reshape(k, h, w)
+
+    def _flip_averaged(self, x: np.ndarray, logits_x: np.ndarray, logits_y: np.ndarray) -> np.ndarray:
+        """Decode the mean of the probabilities of the crop and of its mirror image (flipped
+        back: left/right names swapped, x bins reversed; bin b of the mirror is 2W-2-b here,
+        with split 2, so the reversed vector moves by one bin)."""
+        fx, fy = self.session.run(None, {self.input_name: np.ascontiguousarray(x[..., ::-1])})
+        fx, fy = fx[0][FLIP_INDEX], fy[0][FLIP_INDEX]
+        shift = int(round(self.split)) - 1  # u -> W-1-u is bin b -> W*split - split - b
+        reversed_x = fx[:, ::-1]
+        fx = np.concatenate([reversed_x[:, shift:], np.repeat(reversed_x[:, -1:], shift, axis=1)], axis=1)
+        px = 0.5 * (_softmax(np.asarray(logits_x, np.float64)) + _softmax(np.asarray(fx, np.float64)))
+        py = 0.5 * (_softmax(np.asarray(logits_y, np.float64)) + _softmax(np.asarray(fy, np.float64)))
+        bx, mx = _refine(px)
+        by, my = _refine(py)
+        return np.stack([bx / self.split, by / self.split, np.sqrt(mx * my)], axis=1)
 
     def _check(self, rgb: np.ndarray) -> np.ndarray:
         rgb = np.asarray(rgb)
@@ -191,7 +265,8 @@ class KeypointDetector:
 
     def find_person(self, rgb: np.ndarray) -> np.ndarray:
         """Search the whole image: a pass over it (letterboxed) and over full-height windows
-        across it, keep the most confident, then refine twice on the box of its keypoints."""
+        across it, keep the most confident, then twice a pass on the box of the last keypoints;
+        the most confident of these (``person_score``) is the answer."""
         h, w = rgb.shape[:2]
         candidates = [roi_from_box((0.0, 0.0, float(w), float(h)), self.aspect, 1.0)]
         win_w = h * self.aspect
@@ -199,16 +274,14 @@ class KeypointDetector:
             n = int(math.ceil((w - win_w) / (win_w / 2))) + 1
             for cx in np.linspace(win_w / 2, w - win_w / 2, n):
                 candidates.append((np.array([cx, h / 2]), np.array([win_w, h], float)))
-        best = max((self.infer(rgb, c, s) for c, s in candidates), key=person_score)
+        found = max((self.infer(rgb, c, s) for c, s in candidates), key=person_score)
+        tried = [found]
         for _ in range(2):
-            box = box_from_keypoints(best)
+            box = box_from_keypoints(tried[-1])
             if box is None:
                 break
-            refined = self.infer(rgb, *roi_from_box(box, self.aspect, 1.25))
-            if person_score(refined) < person_score(best) * 0.8:
-                break
-            best = refined
-        return best
+            tried.append(self.infer(rgb, *roi_from_box(box, self.aspect, 1.25)))
+        return max(tried, key=person_score)
 
     def detect(self, rgb: np.ndarray, roi: tuple[float, float, float, float] | None = None) -> np.ndarray:
         """Keypoints ``(24, 3)`` of the one person in ``rgb`` (see the class docstring)."""
@@ -265,7 +338,9 @@ def detect_video(source, detector: KeypointDetector | None = None) -> Iterator[t
     try:
         for frame in src:
             if frame.color is None:
-                raise ValueError(f"{src.name}: frame {frame.index} has no colour image")
+                from videomocap.errors import SourceError
+
+                raise SourceError(f"{src.name}: frame {frame.index} has no colour image (a depth source?)")
             yield frame, tracker.update(frame.color)
     finally:
         if own:
@@ -326,68 +401,96 @@ def run_detect(input_path: str | Path, output: str | Path, overlay: str | Path |
                model_path: str | Path | None = None, threads: int = 2) -> dict:
     """``videomocap detect``: keypoints of ``input_path`` (a folder of images, one person each,
     or anything ``open_source`` reads: tracked) written to ``output`` (KP.json), and with
-    ``overlay`` an H.264 mp4 of the skeletons drawn on the frames. Returns ``{"frames": n,
-    "seconds": s, "fps": n / s}``."""
+    ``overlay`` an H.264 mp4 of the skeletons drawn on the frames (streamed, not held in
+    memory). Returns ``{"frames": n, "seconds": s, "fps": n / s}``."""
     import time
 
-    import cv2
-
     detector = KeypointDetector(model_path, threads=threads)
-    records, drawn = [], []
+    records: list[dict] = []
     start = time.perf_counter()
     path = Path(input_path)
     folder_images = image_files(path) if path.is_dir() else []
-    fps = 30.0
-    if folder_images:
-        for i, file in enumerate(folder_images):
-            bgr = cv2.imread(str(file), cv2.IMREAD_COLOR)
-            if bgr is None:
-                from videomocap.errors import FormatError
-
-                raise FormatError(file, None, "cannot decode image")
-            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-            kp = detector.detect(rgb)
-            records.append(_frame_record(i, file.name, kp))
-            if overlay:
-                drawn.append(draw_keypoints(rgb, kp))
+    if folder_images:  # photos, one person each: searched one by one, no tracking
+        size = _largest(folder_images)
+        drawn = _detect_folder(detector, folder_images, records, bool(overlay))
+        _consume(drawn, overlay, size, 30.0)
     else:
         from videomocap.sources import open_source
 
         with open_source(input_path) as source:
-            fps = source.fps or fps
-            for frame, kp in detect_video(source, detector):
-                records.append(_frame_record(frame.index, None, kp))
-                if overlay:
-                    drawn.append(draw_keypoints(frame.color, kp))
+            drawn = (draw_keypoints(frame.color, kp) if overlay else None
+                     for frame, kp in _recorded(detect_video(source, detector), records))
+            _consume(drawn, overlay, (source.width, source.height), source.fps or 30.0)
     seconds = time.perf_counter() - start
     write_keypoints_json(output, records)
-    if overlay and drawn:
-        _write_overlay(Path(overlay), drawn, fps)
     return {"frames": len(records), "seconds": seconds, "fps": len(records) / max(seconds, 1e-9)}
 
 
-def _write_overlay(path: Path, images: list[np.ndarray], fps: float) -> None:
+def _recorded(pairs, records: list[dict]):
+    for frame, kp in pairs:
+        records.append(_frame_record(frame.index, None, kp))
+        yield frame, kp
+
+
+def _read_rgb(file: Path) -> np.ndarray:
+    import cv2
+
+    bgr = cv2.imread(str(file), cv2.IMREAD_COLOR)
+    if bgr is None:
+        from videomocap.errors import FormatError
+
+        raise FormatError(file, None, "cannot decode image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _largest(files: list[Path]) -> tuple[int, int]:
+    import cv2
+
+    w = h = 0
+    for f in files:
+        im = cv2.imread(str(f), cv2.IMREAD_REDUCED_COLOR_8)
+        if im is not None:  # reduced decode: the size to within 8 px, cheap
+            w, h = max(w, im.shape[1] * 8), max(h, im.shape[0] * 8)
+    return w, h
+
+
+def _detect_folder(detector: KeypointDetector, files: list[Path], records: list[dict], draw: bool):
+    for i, file in enumerate(files):
+        rgb = _read_rgb(file)
+        kp = detector.detect(rgb)
+        records.append(_frame_record(i, file.name, kp))
+        yield draw_keypoints(rgb, kp) if draw else None
+
+
+def _consume(images, overlay: str | Path | None, size: tuple[int, int], fps: float) -> None:
+    """Run the detection generator ``images``; with ``overlay``, encode what it yields."""
+    if not overlay:
+        for _ in images:
+            pass
+        return
     import os
 
     import cv2
 
     from videomocap.render import write_mp4
 
-    # one size for the video (folders of photos differ): pad each onto the largest, even
-    w = max(im.shape[1] for im in images)
-    h = max(im.shape[0] for im in images)
-    w, h = w + w % 2, h + h % 2
+    w, h = size
+    w, h = w + w % 2, h + h % 2  # yuv420p wants even sizes
 
-    def frames():
+    def fitted():
         for im in images:
-            if im.shape[:2] != (h, w):
+            if im.shape[:2] != (h, w):  # photos of other sizes: scaled into the frame, padded
                 scale = min(w / im.shape[1], h / im.shape[0])
-                im = cv2.resize(im, (int(im.shape[1] * scale), int(im.shape[0] * scale)))
+                im = cv2.resize(im, (max(1, int(im.shape[1] * scale)), max(1, int(im.shape[0] * scale))))
                 canvas = np.zeros((h, w, 3), np.uint8)
                 canvas[: im.shape[0], : im.shape[1]] = im
                 im = canvas
             yield im
 
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix or '.mp4'}")
-    write_mp4(tmp, frames(), (w, h), fps)
-    os.replace(tmp, path)
+    path = Path(overlay)
+    tmp = path.with_name(f".{path.stem}.tmp.mp4")
+    try:
+        write_mp4(tmp, fitted(), (w, h), fps)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

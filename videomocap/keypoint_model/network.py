@@ -104,3 +104,65 @@ def simcc_loss(logits_x: torch.Tensor, logits_y: torch.Tensor, target_x: torch.T
     """Soft-label cross entropy per keypoint ``(B, K)`` (KL to the Gaussian labels up to a
     constant), summed over x and y."""
     return -(target_x * torch.log_softmax(logits_x, -1)).sum(-1) - (target_y * torch.log_softmax(logits_y, -1)).sum(-1)
+
+
+class HeatmapNet(nn.Module):
+    """ShuffleNetV2 + a light FPN-style head -> one heatmap per keypoint at stride 8.
+
+    ``HeatmapNet()(x)`` with ``x (B, 3, H, W)`` RGB 0..255 returns logits ``(B, K, H/8, W/8)``;
+    trained with a spatial softmax against Gaussian targets (``heatmap_loss``). Convolutions
+    are translation-equivariant, so the head needs no learned map from features to positions
+    (SimCC's fully connected layers): it learns faster from little data.
+    """
+
+    def __init__(self, n_keypoints: int = 24, height: int = 160, width: int = 128,
+                 widths: tuple[int, ...] = (24, 48, 96, 192), repeats: tuple[int, ...] = (4, 8, 4),
+                 hidden: int = 96) -> None:
+        super().__init__()
+        self.n_keypoints, self.height, self.width, self.stride = n_keypoints, height, width, 8
+        self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
+        self.stem = nn.Sequential(_conv_bn(3, widths[0], 3, 2), nn.MaxPool2d(3, 2, 1))
+        stages, cin = [], widths[0]
+        for cout, n in zip(widths[1:], repeats, strict=True):
+            blocks = [ShuffleBlock(cin, cout, 2)] + [ShuffleBlock(cout, cout, 1) for _ in range(n - 1)]
+            stages.append(nn.Sequential(*blocks))
+            cin = cout
+        self.s8, self.s16, self.s32 = stages
+        self.lat32 = _conv_bn(widths[3], hidden, 1)
+        self.lat16 = _conv_bn(widths[2], hidden, 1)
+        self.lat8 = _conv_bn(widths[1], hidden, 1)
+        self.mix16 = nn.Sequential(_conv_bn(hidden, hidden, 3, groups=hidden, relu=False), _conv_bn(hidden, hidden, 1))
+        self.mix8 = nn.Sequential(_conv_bn(hidden, hidden, 5, groups=hidden, relu=False), _conv_bn(hidden, hidden, 1),
+                                  _conv_bn(hidden, hidden, 3, groups=hidden, relu=False), _conv_bn(hidden, hidden, 1))
+        self.out = nn.Conv2d(hidden, n_keypoints, 1)
+        self.up = nn.Upsample(scale_factor=2, mode="nearest")
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = (x - self.mean) / self.std
+        f8 = self.s8(self.stem(x))
+        f16 = self.s16(f8)
+        f32 = self.s32(f16)
+        p16 = self.mix16(self.lat16(f16) + self.up(self.lat32(f32)))
+        p8 = self.mix8(self.lat8(f8) + self.up(p16))
+        return self.out(p8)
+
+
+def heatmap_targets(points: torch.Tensor, height: int, width: int, stride: int, sigma: float) -> torch.Tensor:
+    """Gaussian targets ``(B, K, height/stride, width/stride)`` (each summing to 1) for input
+    pixels ``points (B, K, 2)``; cell (i, j) is centred on input pixel
+    ``(stride * j + (stride - 1) / 2, stride * i + (stride - 1) / 2)``; ``sigma`` in cells."""
+    h, w = height // stride, width // stride
+    cx = (points[..., 0] - (stride - 1) / 2) / stride
+    cy = (points[..., 1] - (stride - 1) / 2) / stride
+    gx = torch.exp(-0.5 * ((torch.arange(w, dtype=points.dtype) - cx[..., None]) / sigma) ** 2)
+    gy = torch.exp(-0.5 * ((torch.arange(h, dtype=points.dtype) - cy[..., None]) / sigma) ** 2)
+    t = gy[..., :, None] * gx[..., None, :]
+    return t / t.sum((-1, -2), keepdim=True).clamp_min(1e-12)
+
+
+def heatmap_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Soft-label cross entropy of the spatial softmax, per keypoint ``(B, K)``."""
+    b, k = logits.shape[:2]
+    logp = torch.log_softmax(logits.reshape(b, k, -1), -1)
+    return -(target.reshape(b, k, -1) * logp).sum(-1)
