@@ -688,14 +688,6 @@ def run_fitter(fitter: MonocularFitter, keypoints: np.ndarray, anchors: list[dic
     return results
 
 
-def _foot_world(results: list[FrameFit]) -> np.ndarray:
-    points = np.full((len(results), len(FOOT_POINTS), 3), np.nan)
-    for t, r in enumerate(results):
-        if r.fitted:
-            points[t] = (r.landmarks @ CAMERA_FROM_WORLD)[list(FOOT_POINTS)]
-    return points
-
-
 def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float], fps: float, *,
              skeleton: Skeleton | None = None, height_m: float = 1.70, prior=None, use_prior: bool = True,
              estimate_bones: bool = False, contacts: bool = True, smooth: bool = True,
@@ -706,8 +698,9 @@ def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float
     2. (``estimate_bones``) the performer's proportions from the clip (``bones.estimate_lengths``),
        then refit; off by default: on held-out renders it raised PA-MPJPE (33.7 -> 56.8 mm on
        03_01), the template scaled to ``height_m`` fits better;
-    3. (``contacts``) the floor from the feet, standing feet anchored (``MonocularFitter.refine``);
-    4. (``use_prior`` and ``smooth``) the prior's offline denoiser over the clip.
+    3. (``use_prior`` and ``smooth``) the prior's offline denoiser over the clip;
+    4. (``contacts``) the floor and the standing feet from that smoothed motion, each frame
+       refined with its feet anchored (``MonocularFitter.refine``), then smoothed again.
 
     ``prior``: a ``MotionPrior`` (default: the shipped one when ``use_prior``). ``progress``:
     called with a frame count as frames are fitted (three passes at most).
@@ -734,25 +727,38 @@ def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float
         skeleton = bones.estimate_lengths(skeleton, keypoints, depth, intrinsics[0], height_m)
         fitter = fitter_for(skeleton)
         results = run_fitter(fitter, keypoints, progress=progress)
-    feet = _foot_world(results)
+    def smoothed(results: list[FrameFit]) -> np.ndarray:
+        """The clip's dofs ``(T, D)``: the prior's denoiser over it, or gaps filled without it."""
+        fitted = np.array([r.fitted for r in results])
+        dofs = np.array([r.dofs for r in results])
+        if not fitted.any():
+            return dofs
+        if use_prior and smooth:
+            from videomocap.prior import denoise_dofs
+
+            confidence = np.array([r.joint_confidence for r in results])
+            return denoise_dofs(prior.bind(skeleton), np.where(fitted[:, None], dofs, np.nan), fps, confidence)
+        return _fill_gaps(dofs, fitted) if not fitted.all() else dofs
+
+    camera_dofs = smoothed(results)
+    # the floor and the standing feet from the smoothed motion (per-frame fits jitter by
+    # metres per second, which hides every contact); a moving average without the prior
+    feet = np.array([fitter.kinematics.evaluate(d, jacobian=False)[0][list(FOOT_POINTS)] for d in camera_dofs])
+    if not (use_prior and smooth) and len(feet) >= 5:
+        from scipy.ndimage import uniform_filter1d
+
+        feet = uniform_filter1d(feet, size=5, axis=0, mode="nearest")
+    feet[~np.array([r.fitted for r in results])] = np.nan
     floor = contact_model.estimate_floor(feet)
     if contacts and np.isfinite(feet).any():
         standing = contact_model.detect_contacts(feet, floor, fps)
         anchors = contact_model.contact_anchors(feet, standing, floor, FOOT_POINTS)
         fitter.set_floor(*floor)
         results = [fitter.refine(r, keypoints[t], anchors[t]) for t, r in enumerate(results)]
-        if progress is not None:
-            progress(len(results))
+        camera_dofs = smoothed(results)
+    if progress is not None:
+        progress(len(results))
     fitted = np.array([r.fitted for r in results])
-    camera_dofs = np.array([r.dofs for r in results])
-    if use_prior and smooth and fitted.any():
-        from videomocap.prior import denoise_dofs
-
-        noisy = np.where(fitted[:, None], camera_dofs, np.nan)
-        confidence = np.array([r.joint_confidence for r in results])
-        camera_dofs = denoise_dofs(prior.bind(skeleton), noisy, fps, confidence)
-    elif not fitted.all() and fitted.any():
-        camera_dofs = _fill_gaps(camera_dofs, fitted)
     world, level = contact_model.level_dofs(skeleton, camera_dofs, floor)
     return ClipFit(skeleton, world, camera_dofs, fitted, np.array([r.reinitialised for r in results]), floor, level)
 
