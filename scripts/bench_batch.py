@@ -2,15 +2,16 @@
 engine and on Ray with 1 and 2 workers, the per-stage costs of a capture, and ``prior build``
 on the shared CMU clips under both engines. Prints one JSON object.
 
-    .venv/bin/python scripts/bench_batch.py            # about 5-8 minutes on 2 cores
+    .venv/bin/python scripts/bench_batch.py            # about 10-15 minutes on 2 shared cores
     .venv/bin/python scripts/bench_batch.py --quick    # fewer clips and prior clips
 
 Inputs: ``--clips`` H.264 videos (320 x 240, ``--frames`` frames at 30 fps) rendered once by the
 project's synth tool from the bundled CMU clip (two renders, copied), each with its renderer's
-true keypoints beside it: the capture runs without the keypoint model (its cost per frame is
-measured on its own when ``models/keypoints.onnx`` exists). Times are wall seconds from the
-first task to the last line of the manifest; starting the engine (Ray: the cluster) is
-reported apart. This machine's 2 cores are shared: the load average is recorded.
+true keypoints beside it. Each engine runs three batches: capture on the true keypoints (no
+keypoint model), capture with the shipped model (when ``models/keypoints.onnx`` exists), and
+decode only. Times are wall seconds from the first task to the last line of the manifest;
+starting the engine (Ray: the cluster) is reported apart. This machine's 2 cores are shared:
+the load average is recorded, and CPU seconds per clip are given beside the wall times.
 """
 
 from __future__ import annotations
@@ -80,14 +81,15 @@ def stage_costs(root: Path, frames: int) -> dict:
 
         from videomocap import detection
 
-        detector = detection.KeypointDetector()
+        detector = detection.KeypointDetector(threads=1)
         image = cv2.imread(str(sorted((big / "rgb").glob("*.jpg"))[0]))[..., ::-1].copy()
-        detect = detector.detect
-        detect(image)
-        best = min(_timed(lambda: detect(image)) for _ in range(20))
-        costs["detection_cpu_ms_per_frame_640x480"] = round(1000 * best, 2)
+        box = detection.box_from_keypoints(detector.detect(image))
+        search = min(_timed(lambda: detector.detect(image)) for _ in range(10))
+        tracked = min(_timed(lambda: detector.detect(image, box)) for _ in range(20))
+        costs["detection_tracked_cpu_ms_per_frame"] = round(1000 * tracked, 2)
+        costs["detection_search_cpu_ms_per_frame_640x480"] = round(1000 * search, 2)
     else:
-        costs["detection_cpu_ms_per_frame_640x480"] = None
+        costs["detection_tracked_cpu_ms_per_frame"] = None
         costs["detection_note"] = "models/keypoints.onnx absent; STACK.md section 6: SimCC 3.0-3.9 ms per crop in ORT"
     video, truth = root / "render0" / "rgb.mp4", root / "render0" / "annotations.json"
     out = root / "stage"
@@ -190,8 +192,10 @@ def main(argv: list[str] | None = None) -> int:
     for name in sorted(engines):
         engine = engines[name]
         run(inputs, root / "warm", "decode", engine, {})  # start the workers before timing
-        batches[name] = {"capture": run(inputs, root / f"out_{name}", "capture", engine, options),
+        batches[name] = {"capture_true_keypoints": run(inputs, root / f"out_{name}", "capture", engine, options),
                          "decode": run(inputs, root / f"dec_{name}", "decode", engine, {})}
+        if (REPO / "models" / "keypoints.onnx").exists():
+            batches[name]["capture_model"] = run(inputs, root / f"model_{name}", "capture", engine, {})
     report["batch"] = batches
     report["stages"] = stage_costs(root, args.frames)
     report["prior_build"] = prior_build(engines, args.quick)

@@ -281,10 +281,12 @@ def run_input(item: dict, options: dict) -> dict:
     absolute = {name: str(outdir / rel) for name, rel in item["outputs"].items()}
     for path in absolute.values():
         Path(path).parent.mkdir(parents=True, exist_ok=True)
+    # The versions this worker runs with (a node may have other files than the driver), read
+    # before and after: a model replaced during the run makes the input fail, not lie.
+    versions = _worker_versions(item, options)
     result = resolve(item["func"])({"input": item["input"], "outputs": absolute}, options)
-    # The versions this worker ran with (a node may run other files than the driver has)
-    versions = {"videomocap": __version__, "python": platform.python_version(),
-                **(resolve(item["versions"])(options) if item.get("versions") else {})}
+    if _worker_versions(item, options) != versions:
+        raise RuntimeError(f"{item['input']}: model or package files changed while it ran; run it again")
     written = {}
     for name, path in (result.get("outputs") or {}).items():
         rel = Path(path).resolve().relative_to(outdir.resolve()).as_posix()
@@ -292,6 +294,13 @@ def run_input(item: dict, options: dict) -> dict:
     timings = dict(result.get("timings") or {})
     timings["hash_s"] = hash_s
     return {**result, "input_sha256": sha, "outputs": written, "timings": timings, "task_versions": versions}
+
+
+def _worker_versions(item: dict, options: dict) -> dict:
+    from videomocap.engines import resolve
+
+    return {"videomocap": __version__, "python": platform.python_version(),
+            **(resolve(item["versions"])(options) if item.get("versions") else {})}
 
 
 # ---- the manifest ------------------------------------------------------------------------

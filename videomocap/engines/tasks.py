@@ -38,6 +38,7 @@ def write_json(path: str | os.PathLike, value: Any) -> Path:
         with os.fdopen(fd, "w") as handle:
             json.dump(value, handle, sort_keys=True, separators=(",", ":"))
             handle.write("\n")
+        os.chmod(temp, 0o644)  # mkstemp makes 0600: outputs are for other users and tools too
         os.replace(temp, path)
     except BaseException:
         Path(temp).unlink(missing_ok=True)
