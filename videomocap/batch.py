@@ -46,7 +46,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from videomocap import __version__
-from videomocap.engines import Engine, Outcome, make_engine, map_ordered
+from videomocap.engines import Engine, Outcome, default_workers, make_engine, map_ordered
 
 MANIFEST = "manifest.jsonl"
 VIDEO_EXTENSIONS = (".mp4", ".m4v", ".avi", ".mkv", ".mov", ".webm", ".mpg", ".mpeg", ".wmv",
@@ -525,6 +525,8 @@ def _run_batch(inputs, out: Path, *, task, options, engine, workers, address, pr
         summary.engine = {"engine": engine if isinstance(engine, str) else engine.name, "workers": 0}
         return summary
     own_engine = not isinstance(engine, Engine)
+    if own_engine and engine == "local":  # no idle processes: at most one worker per input
+        workers = min(workers or default_workers(), len(todo))
     runner = make_engine(engine, workers, address) if own_engine else engine
     summary.engine = runner.describe()
     bar = None
