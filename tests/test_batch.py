@@ -411,3 +411,29 @@ def test_a_second_batch_on_the_same_outdir_is_refused(inputs, tmp_path, capsys):
         assert "another batch is writing here" in capsys.readouterr().err
         assert not (out / MANIFEST).exists()
     assert run_batch([str(inputs / "b")], out, task="decode", workers=1, progress=False).ok == 3  # released
+
+
+def test_prior_build_on_an_engine_matches_the_serial_build(tmp_path):
+    from videomocap.prior.model import MotionPrior
+
+    clips = tmp_path / "clips"
+    for subject in ("07", "08"):
+        (clips / subject).mkdir(parents=True)
+        shutil.copy(DEMO_ASF, clips / subject / f"{subject}.asf.gz")
+        for trial in ("01", "02"):
+            shutil.copy(DEMO_AMC, clips / subject / f"{subject}_{trial}.amc.gz")
+    serial, pooled = tmp_path / "serial.npz", tmp_path / "pooled.npz"
+    assert main(["prior", "build", str(clips), "-o", str(serial), "--split", "all"]) == 0
+    assert main(["prior", "build", str(clips), "-o", str(pooled), "--split", "all", "--engine", "local",
+                 "--workers", "2"]) == 0
+    a, b = MotionPrior.load(serial), MotionPrior.load(pooled)
+    with np.load(serial) as left, np.load(pooled) as right:
+        assert sorted(left.files) == sorted(right.files)
+        for key in left.files:
+            if left[key].dtype.kind in "fc":
+                np.testing.assert_allclose(left[key], right[key], rtol=1e-9, atol=1e-12)
+            else:
+                assert np.array_equal(left[key], right[key]), key
+    assert type(a) is type(b)
+    sidecar = json.loads(pooled.with_suffix(".json").read_text())
+    assert sidecar["selection"]["subjects"] == ["07", "08"]

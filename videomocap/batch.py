@@ -24,7 +24,7 @@ one JSON line per input to ``out/manifest.jsonl`` as each finishes:
   worker; the engine only decides where they run (largest inputs first, so the longest one does
   not start last and hold the end of the batch).
 
-``sum_statistics`` and ``build_prior`` map the prior builder's per-clip statistics over an engine
+``sum_statistics`` maps the prior builder's per-clip statistics over an engine
 and reduce them in clip order (same bits whichever engine); ``map_items`` maps any per-item
 function (e.g. a synthetic data set's per-shard function).
 """
@@ -642,23 +642,3 @@ def sum_statistics(clips: Sequence, *, engine: str | Engine = "local", workers: 
         subject, stats = outcome.result["subject"], outcome.result["statistics"]
         per_subject[subject] = per_subject[subject] + stats if subject in per_subject else stats
     return per_subject, failures
-
-
-def build_prior(folder: str | os.PathLike, split: str | None = "train", *, engine: str | Engine = "local",
-                workers: int | None = None, address: str | None = None, progress: bool | None = None,
-                **options):
-    """``(prior, statistics, failures)`` from the clips of ``folder`` (``prior.build.list_clips``),
-    the per-clip statistics mapped on an engine, then the fit (``MotionPrior.from_statistics``)
-    here. Raises ``FormatError`` naming the first clip that failed when any did."""
-    from videomocap.errors import FormatError
-    from videomocap.prior.build import list_clips
-    from videomocap.prior.model import MotionPrior
-
-    per_subject, failures = sum_statistics(list_clips(folder, split), engine=engine, workers=workers,
-                                           address=address, progress=progress)
-    if failures:
-        raise FormatError(failures[0][0], None, f"{failures[0][1]} ({len(failures)} clips failed)")
-    total = None
-    for stats in per_subject.values():
-        total = stats if total is None else total + stats
-    return MotionPrior.from_statistics(total, **options), total, failures

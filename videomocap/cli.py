@@ -373,6 +373,12 @@ def _add_prior(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("clips", metavar="CLIPS_DIR", help="folder of clips (manifest.tsv's split column if present)")
     build.add_argument("-o", "--output", required=True, metavar="FILE", help="prior file to write (.npz)")
     build.add_argument("--split", default="train", help="manifest split to use (default train; 'all' for every clip)")
+    build.add_argument(
+        "--engine", choices=("serial", "local", "ray"), default="serial",
+        help="where the per-clip statistics run: in this process (default), a local process pool, or Ray",
+    )
+    build.add_argument("--workers", type=int, help="local/ray: number of workers (default: one per core)")
+    build.add_argument("--address", help="ray: cluster to join ('auto', HOST:PORT); none starts a local one")
     denoise = actions.add_parser("denoise", help="denoise a noisy AMC into a clean one")
     denoise.add_argument("--asf", help="skeleton (default: the ASF beside the AMC)")
     denoise.add_argument("--amc", required=True, help="noisy motion (.amc, .amc.gz)")
@@ -409,7 +415,20 @@ def _run_prior(args: argparse.Namespace) -> int:
         command = f"videomocap prior build {shlex.quote(str(args.clips))} -o {shlex.quote(str(args.output))}"
         command += f" --split {shlex.quote(args.split)}"
         split = None if args.split == "all" else args.split
-        _, stats, selection = build_and_save(args.clips, args.output, split=split, command=command)
+        per_subject = None
+        if args.engine != "serial":
+            from videomocap.batch import sum_statistics
+            from videomocap.errors import FormatError
+            from videomocap.prior.build import list_clips
+
+            per_subject, failures = sum_statistics(
+                list_clips(args.clips, split), engine=args.engine, workers=args.workers, address=args.address
+            )
+            if failures:
+                raise FormatError(failures[0][0], None, f"{failures[0][1]} ({len(failures)} clips failed)")
+        _, stats, selection = build_and_save(
+            args.clips, args.output, split=split, command=command, per_subject=per_subject
+        )
         print(f"wrote {args.output} ({len(stats.clips)} clips, {stats.n} frames, var floor {selection['var_floor']:g})")
         return 0
     from videomocap.skeleton import save_amc, save_asf

@@ -179,13 +179,17 @@ def build_and_save(
     command: str = "",
     progress: Callable[[Clip], None] | None = None,
     extra: dict | None = None,
+    per_subject: dict[str, PriorStatistics] | None = None,
 ) -> tuple[MotionPrior, PriorStatistics, dict]:
     """Build from ``folder``, choose the variance floor by leave-one-subject-out NLL, save + sidecar.
 
+    ``per_subject``: per-subject sums already computed elsewhere (e.g. mapped over a batch
+    engine, ``videomocap.batch.sum_statistics``); else they are summed here, one clip at a time.
     Returns ``(prior, statistics, selection)`` with ``selection`` the floors tried and their
     held-out NLL (recorded in the sidecar).
     """
-    per_subject = sum_statistics(list_clips(folder, split), progress=progress)
+    if per_subject is None:
+        per_subject = sum_statistics(list_clips(folder, split), progress=progress)
     total = sum_all(per_subject)
     if len(per_subject) > 1:
         scores = {floor: leave_one_subject_out_nll(per_subject, var_floor=floor) for floor in VAR_FLOORS}
