@@ -23,8 +23,7 @@ from pathlib import Path
 os.environ.setdefault("LP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import build_synth  # noqa: E402
-
+from videomocap.synth import dataset as build_synth  # noqa: E402
 from videomocap.synth.render import Renderer  # noqa: E402
 
 

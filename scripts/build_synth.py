@@ -13,20 +13,19 @@ the person, as a detector would cut them; depth: 320 x 240 Kinect-like 16-bit PN
   draws only val subjects' clips, a train shard only train subjects' (never mixed).
 * Seeded: shard ``i`` of (modality, split) draws everything from ``seed, i``: rerunning
   reproduces it. Resumable: a shard whose ``annotations.json`` exists is skipped (it is
-  written last, atomically). Sharded: ``--shards a:b`` builds a slice; ``--workers`` processes.
+  written last, atomically). Sharded: ``--shards a:b`` builds a slice; ``--engine local|ray``
+  (``--workers``, ``--address``) runs one task per shard on the batch engines
+  (``videomocap.synth.dataset.shard_item``).
 * ``--val-fraction`` of the shards go to val (default 0.1).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import os
 import sys
 import tempfile
 import time
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -34,112 +33,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from videomocap.body import KEYPOINT_NAMES, PART_NAMES, Body, Shape, data_root, random_outfit  # noqa: E402
-from videomocap.skeleton import load_amc, load_asf  # noqa: E402
-from videomocap.synth import cameras, sample  # noqa: E402
-from videomocap.synth.clip import write_image, write_json  # noqa: E402
-from videomocap.synth.sensor import depth_to_png16  # noqa: E402
-
-MODALITY_CODE = {"rgb": 1, "depth": 2}
-SPLIT_CODE = {"train": 1, "val": 2}
-
-
-def cmu_clips(split: str) -> list[tuple[str, str, float]]:
-    """``(asf path, amc path, fps)`` of every clip of ``split`` in the CMU manifest."""
-    cmu = data_root() / "cmu"
-    rows = list(csv.DictReader(open(cmu / "manifest.tsv"), delimiter="\t"))
-    asf = {r["subject"]: str(cmu / r["path"]) for r in rows if r["path"].endswith(".asf.gz")}
-    return [(asf[r["subject"]], str(cmu / r["path"]), float(r["fps"] or 120)) for r in rows
-            if r["path"].endswith(".amc.gz") and r["split"] == split and r["subject"] in asf]
-
-
-@lru_cache(maxsize=8)
-def _skeleton(path: str):
-    return load_asf(path)
-
-
-@lru_cache(maxsize=6)
-def _motion(asf: str, amc: str, fps: float):
-    return load_amc(amc, _skeleton(asf), fps=fps).grounded()
-
-
-def build_shard(out: Path, modality: str, split: str, shard: int, size: int, seed: int, renderer,
-                width: int = 256, height: int = 256, clips_per_shard: int = 3, bodies_per_shard: int = 6) -> dict:
-    """Render one shard into ``out`` (created); returns its manifest row. Deterministic for
-    (modality, split, shard, seed)."""
-    rng = np.random.default_rng([seed, MODALITY_CODE[modality], SPLIT_CODE[split], shard])
-    clips = cmu_clips(split)
-    chosen = [clips[i] for i in rng.choice(len(clips), size=min(clips_per_shard, len(clips)), replace=False)]
-    (out / "images").mkdir(parents=True, exist_ok=True)
-    (out / "parts").mkdir(exist_ok=True)
-    bodies: dict[tuple[int, int], Body] = {}
-    images, annotations = [], []
-    for index in range(size):
-        c = int(rng.integers(len(chosen)))
-        asf, amc, fps = chosen[c]
-        motion = _motion(asf, amc, fps)
-        b = int(rng.integers(bodies_per_shard))
-        if (c, b) not in bodies:
-            shape = Shape.random(rng)
-            hair, clothes = random_outfit(rng, shape)
-            bodies[(c, b)] = Body.from_skeleton(motion.skeleton, shape, hair=hair, clothes=clothes)
-            if len(bodies) > 12:
-                bodies.pop(next(iter(bodies)))
-        body = bodies[(c, b)]
-        frame = int(rng.integers(motion.n_frames))
-        dofs = motion.dofs[frame]
-        centre = body.landmarks(dofs).mean(axis=0)
-        name = f"{index:06d}"
-        if modality == "rgb":
-            full = cameras.random_camera(rng, centre, width=640, height=480)
-            truth = sample.truth(body, dofs, full)
-            if (truth.keypoints_camera[:, 2] < 0.3).any():
-                full = cameras.webcam(rng, centre)
-                truth = sample.truth(body, dofs, full)
-            if full.kind == "handheld" and rng.uniform() < 0.5:  # partial bodies: crop to a part
-                keep = rng.choice(len(KEYPOINT_NAMES), size=int(rng.integers(5, 14)), replace=False)
-                camera = sample.crop_around(full, truth.pixels[keep], rng, width, height, scale=(1.0, 1.6))
-            else:
-                camera = sample.crop_around(full, truth.pixels, rng, width, height)
-            image, parts, depth, occluder = sample.render_colour(renderer, body, dofs, camera, rng, jpeg=False)
-            # the stored JPEG is the compression artefact: quality drawn over webcam/internet range
-            write_image(out / "images" / f"{name}.jpg", image, quality=int(rng.integers(40, 95)))
-        else:
-            camera = cameras.kinect(rng, centre)
-            image, depth, parts = sample.render_depth(renderer, body, dofs, camera, rng)
-            occluder = None
-            write_image(out / "images" / f"{name}.png", depth_to_png16(image))
-        write_image(out / "parts" / f"{name}.png", parts)
-        truth = sample.truth(body, dofs, camera)
-        vis = sample.visibility(truth, camera, depth, occluder)
-        entry = {"id": index + 1, "file_name": f"images/{name}.{'jpg' if modality == 'rgb' else 'png'}",
-                 "parts_file": f"parts/{name}.png", "width": camera.width, "height": camera.height,
-                 "modality": modality, "camera": camera.to_json(), "asf": Path(asf).name, "amc": Path(amc).name,
-                 "subject": Path(asf).name.split(".")[0], "frame_index": frame, "shape": body.shape.__dict__,
-                 "hair": body.hair, "clothes": list(body.clothes)}
-        images.append(entry)
-        person = np.where(parts < 254, depth, np.nan)  # the body alone, for the box
-        annotations.append(sample.coco_annotation(index + 1, index + 1, truth, vis, body, person))
-    subjects = sorted({Path(a).name.split(".")[0] for a, _, _ in chosen})
-    document = {
-        "info": {"modality": modality, "split": split, "shard": shard, "seed": seed, "subjects": subjects,
-                 "part_names": list(PART_NAMES), "depth_scale_m_per_unit": 0.001, "invalid_value": 0},
-        "images": images, "annotations": annotations, "categories": [sample.COCO_CATEGORY],
-        "keypoint_names": list(KEYPOINT_NAMES),
-    }
-    write_json(out / "annotations.json", document)  # last: marks the shard done
-    return {"modality": modality, "split": split, "shard": shard, "images": size, "subjects": ",".join(subjects),
-            "path": str(out)}
-
-
-def _work(job: tuple) -> dict:
-    from videomocap.synth.render import Renderer
-
-    global _RENDERER
-    if "_RENDERER" not in globals():
-        _RENDERER = Renderer()
-    out, modality, split, shard, size, seed, width, height = job
-    return build_shard(Path(out), modality, split, shard, size, seed, _RENDERER, width, height)
+from videomocap.atomic import write_bytes_atomic  # noqa: E402
+from videomocap.synth.dataset import build_shard, write_manifest  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -152,7 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--val-fraction", type=float, default=0.1)
     parser.add_argument("--shards", help="build only shards a:b of the plan")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--engine", choices=("serial", "local", "ray"), default="serial",
+                        help="serial (this process, default), local (process pool) or ray: one task per shard")
+    parser.add_argument("--workers", type=int, default=1, help="local/ray workers (with --engine serial, "
+                        "more than 1 means --engine local)")
+    parser.add_argument("--address", help="ray: a cluster to join ('auto', HOST:PORT); none starts a local one")
     parser.add_argument("--width", type=int, default=256)
     parser.add_argument("--height", type=int, default=256)
     args = parser.parse_args(argv)
@@ -174,20 +73,27 @@ def main(argv: list[str] | None = None) -> int:
         out = root / args.modality / split / f"shard_{shard:05d}"
         if (out / "annotations.json").exists():
             continue
-        jobs.append((str(out), args.modality, split, shard, args.shard_size, args.seed, args.width, args.height))
+        jobs.append({"out": str(out), "modality": args.modality, "split": split, "shard": shard})
     print(f"{len(plan) - len(jobs)} shards done, {len(jobs)} to build", file=sys.stderr)
+    options = {"size": args.shard_size, "seed": args.seed, "width": args.width, "height": args.height}
+    engine = "local" if args.engine == "serial" and args.workers > 1 else args.engine
     start = time.perf_counter()
-    if args.workers > 1:
-        import multiprocessing as mp
+    if engine == "serial":
+        from videomocap.synth.dataset import shard_item
 
-        os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread per worker process
-        with mp.get_context("spawn").Pool(args.workers) as pool:
-            rows = list(pool.imap_unordered(_work, jobs))
+        rows = [shard_item(job, options) for job in jobs]
     else:
-        rows = [_work(job) for job in jobs]
+        from videomocap.batch import map_items
+
+        rows = []
+        for outcome in map_items("videomocap.synth.dataset:shard_item", jobs, options, engine=engine,
+                                 workers=args.workers, address=args.address):
+            if not outcome.ok:
+                raise SystemExit(f"shard {jobs[outcome.index]['out']} failed: {outcome.error}")
+            rows.append(outcome.result)
     for row in rows:
         print(f"{row['split']} shard {row['shard']}: {row['images']} images", file=sys.stderr)
-    _write_manifest(root)
+    write_manifest(root)
     elapsed = time.perf_counter() - start
     total = sum(r["images"] for r in rows)
     print(json.dumps({"built_images": total, "seconds": round(elapsed, 1),
@@ -246,26 +152,7 @@ def contact_sheet(path: Path, seed: int = 0, columns: int = 8, tile: int = 128) 
     sheet = np.concatenate(rows, axis=0)
     path.parent.mkdir(parents=True, exist_ok=True)
     ok, data = cv2.imencode(".jpg", sheet, [cv2.IMWRITE_JPEG_QUALITY, 80])
-    tmp_path = path.with_name(f".{path.name}.tmp")
-    tmp_path.write_bytes(data.tobytes())
-    os.replace(tmp_path, path)
-
-
-def _write_manifest(root: Path) -> None:
-    """``manifest.tsv`` of every finished shard under ``root`` (rebuilt from the shards)."""
-    rows = []
-    for path in sorted(root.glob("*/*/shard_*/annotations.json")):
-        info = json.loads(path.read_text())["info"]
-        count = len(json.loads(path.read_text())["images"])
-        rows.append([info["modality"], info["split"], str(info["shard"]), str(count), ",".join(info["subjects"]),
-                     str(path.parent.relative_to(root))])
-    tmp = root / ".manifest.tsv.tmp"
-    root.mkdir(parents=True, exist_ok=True)
-    with open(tmp, "w") as handle:
-        handle.write("modality\tsplit\tshard\timages\tsubjects\tpath\n")
-        for row in rows:
-            handle.write("\t".join(row) + "\n")
-    os.replace(tmp, root / "manifest.tsv")
+    write_bytes_atomic(path, data.tobytes())
 
 
 if __name__ == "__main__":

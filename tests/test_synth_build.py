@@ -53,3 +53,15 @@ def test_shards_split_by_subject_are_seeded_and_resumable(builder, tmp_path, cmu
     b = json.loads((tmp_path / "b" / "rgb" / "train" / "shard_00000" / "annotations.json").read_text())
     assert [x["keypoints"] for x in a["annotations"]] == [x["keypoints"] for x in b["annotations"]]
     assert [x["camera"] for x in a["images"]] == [x["camera"] for x in b["images"]]
+
+
+def test_shards_on_the_local_engine_equal_the_serial_build(builder, tmp_path, cmu_dir):
+    args = ["--modality", "rgb", "--images", "4", "--shard-size", "2", "--val-fraction", "0.5",
+            "--width", "48", "--height", "48"]
+    assert builder.main([*args, "--out", str(tmp_path / "serial")]) == 0
+    assert builder.main([*args, "--out", str(tmp_path / "pooled"), "--engine", "local", "--workers", "2"]) == 0
+    for split in ("train", "val"):
+        a = json.loads((tmp_path / "serial" / "rgb" / split / "shard_00000" / "annotations.json").read_text())
+        b = json.loads((tmp_path / "pooled" / "rgb" / split / "shard_00000" / "annotations.json").read_text())
+        assert a["annotations"] == b["annotations"] and a["images"] == b["images"]
+    assert (tmp_path / "pooled" / "manifest.tsv").read_text().count("\n") == 3
