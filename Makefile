@@ -1,4 +1,4 @@
-# videomocap: `make demo` (set up, then the main job on the bundled clip), `make test`.
+# videomocap: `make demo` (set up, then the main job on the bundled sample clip), `make test`.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -18,10 +18,15 @@ $(VENV)/.installed: pyproject.toml scripts/install_system.sh
 	touch $@
 
 demo: setup
-	$(BIN)/videomocap info $(DEMO_ASF) $(DEMO_AMC)
-	$(BIN)/videomocap render --asf $(DEMO_ASF) --amc $(DEMO_AMC) -o $(OUT)/demo.mp4
-	$(BIN)/videomocap render --asf $(DEMO_ASF) --amc $(DEMO_AMC) -o $(OUT)/demo.png
-	$(BIN)/videomocap export --asf $(DEMO_ASF) --amc $(DEMO_AMC) -o $(OUT)/demo.bvh
+	# The main job: capture on the bundled sample clip (rendered from CMU 07_01 by `videomocap synth`,
+	# see videomocap/data/sample.md), using its bundled 2D keypoints until the keypoint model is
+	# good enough (drop --keypoints-in to run models/keypoints.onnx instead).
+	$(BIN)/videomocap capture videomocap/data/sample.mp4 --keypoints-in videomocap/data/sample.keypoints.json \
+		-o $(OUT)/sample.amc --overlay $(OUT)/sample_overlay.mp4 --joints $(OUT)/sample.joints.json
+	$(BIN)/videomocap info --fps 30 $(OUT)/sample.asf $(OUT)/sample.amc
+	$(BIN)/videomocap render --fps 30 --amc $(OUT)/sample.amc -o $(OUT)/sample.png
+	$(BIN)/videomocap export --fps 30 --amc $(OUT)/sample.amc -o $(OUT)/sample.bvh
+	$(BIN)/videomocap render --asf $(DEMO_ASF) --amc $(DEMO_AMC) -o $(OUT)/cmu_07_01.mp4
 
 test: setup
 	$(BIN)/python -m pytest -q
