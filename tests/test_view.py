@@ -603,3 +603,32 @@ def test_joints_json_keypoints_without_parents(page, tmp_path, cmu_dir):
         open_viewer(page, server.url)
         assert_joints_equal(page.evaluate("viewer.jointsAt(64)"), tuple(as_keypoints), camera[64])
         assert colour_pixels(canvas_image(page), BLUE) > 300
+
+
+def test_capture_outputs_in_the_viewer(page, tmp_path):
+    """What `videomocap capture` writes (AMC + its ASF, the joints JSON, the overlay) opens in the
+    viewer, whose FK of the AMC equals ours and which shows the joints JSON as written."""
+    from videomocap.cli import main as cli
+    from videomocap.viewer import read_joints_json
+
+    data = REPO / "videomocap" / "data"
+    out = tmp_path / "sample.amc"
+    assert cli(["capture", str(data / "sample.mp4"), "--keypoints-in", str(data / "sample.keypoints.json"),
+                "-o", str(out), "--joints", str(tmp_path / "j.json"), "--overlay", str(tmp_path / "o.mp4"),
+                "--max-frames", "20"]) == 0
+    skeleton = load_asf(tmp_path / "sample.asf")
+    positions = forward_kinematics(skeleton, load_amc(out, skeleton, fps=30).dofs)
+    with ViewerServer(load_source(out, fps=30), video=tmp_path / "o.mp4") as server:
+        server.start()
+        open_viewer(page, server.url)
+        for f in (0, 19):
+            assert_joints_equal(page.evaluate(f"viewer.jointsAt({f})"), skeleton.names, positions[f])
+    track = read_joints_json(tmp_path / "j.json")
+    with ViewerServer(load_source(tmp_path / "j.json")) as server:
+        server.start()
+        open_viewer(page, server.url)
+        js = page.evaluate("viewer.jointsAt(5)")
+        for j, name in enumerate(track.joint_names):
+            if not np.isnan(track.positions[5, j]).any():
+                np.testing.assert_allclose(js[name], track.positions[5, j], atol=1e-9)
+        assert colour_pixels(canvas_image(page), BLUE) > 100
