@@ -24,13 +24,13 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from videomocap.atomic import atomic_path, write_text_atomic
 from videomocap.body import KEYPOINT_NAMES
 from videomocap.errors import FormatError, SourceError
 
@@ -138,16 +138,7 @@ def write_keypoints(path: str | Path, indices, timestamps, keypoints: np.ndarray
 
 
 def _write_json(path: str | Path, value: object) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            json.dump(value, handle, separators=(",", ":"))
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, json.dumps(value, separators=(",", ":")))
 
 
 def make_detector():
@@ -389,13 +380,8 @@ def _encode(path, images, size, fps, write_mp4) -> None:
     path = Path(path)
     width, height = size
     even = (width - width % 2, height - height % 2)
-    tmp = path.with_name(f".{path.stem}.tmp.mp4")
-    try:
+    with atomic_path(path, suffix=".mp4") as tmp:
         write_mp4(tmp, (image[: even[1], : even[0]] for image in images), even, fps)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_out, overlay, use_prior, height_m,

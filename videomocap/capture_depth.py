@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from videomocap import acclaim
+from videomocap.atomic import atomic_path
 from videomocap.skeleton import Skeleton, amc_bone_order, forward_kinematics, load_asf, save_asf
 
 TEMPLATE_ASF = Path(__file__).resolve().parent / "data" / "07.asf.gz"
@@ -323,16 +324,11 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
         yield from images
 
     overlay = Path(overlay)
-    temp = overlay.with_name(f".{overlay.stem}.part.mp4")
-    try:
+    with atomic_path(overlay, suffix=".mp4") as temp:
         try:
             write_mp4(temp, chain(), (first.shape[1], first.shape[0]), float(source.fps or 30.0))
         except KeyboardInterrupt:  # between frames, inside the encoder: keep what was fitted
             out["interrupted"] = True
-        os.replace(temp, overlay)
-    except BaseException:
-        temp.unlink(missing_ok=True)
-        raise
     return out
 
 

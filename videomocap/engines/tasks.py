@@ -21,28 +21,18 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+from videomocap.atomic import write_text_atomic
 from videomocap.engines import worker_cache
 
 
 def write_json(path: str | os.PathLike, value: Any) -> Path:
     """``value`` as compact, key-sorted JSON through a temporary file and a rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(value, handle, sort_keys=True, separators=(",", ":"))
-            handle.write("\n")
-        os.chmod(temp, 0o644)  # mkstemp makes 0600: outputs are for other users and tools too
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, json.dumps(value, sort_keys=True, separators=(",", ":")) + "\n")
     return path
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from videomocap.atomic import write_text_atomic
 from videomocap.prior.model import CMU_JOINTS, MotionPrior, PriorStatistics, clip_statistics
 from videomocap.skeleton import default_fps, find_asf, load_amc, load_asf
 
@@ -134,8 +135,6 @@ CMU_LICENCE = (
 def write_sidecar(model_path: str | Path, stats: PriorStatistics, command: str, extra: dict | None = None) -> Path:
     """Write ``NAME.json`` beside ``model_path``: clips, frames, command, sha256, licence (atomic)."""
     import json
-    import os
-    import tempfile
 
     from videomocap.prior.model import sha256
 
@@ -159,12 +158,7 @@ def write_sidecar(model_path: str | Path, stats: PriorStatistics, command: str, 
     }
     if extra:
         info.update(extra)
-    fd, tmp = tempfile.mkstemp(dir=sidecar.parent, prefix=sidecar.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as handle:
-        json.dump(info, handle, indent=1)
-        handle.write("\n")
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, sidecar)
+    write_text_atomic(sidecar, json.dumps(info, indent=1) + "\n")
     return sidecar
 
 

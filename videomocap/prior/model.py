@@ -22,13 +22,12 @@ a batch engine can map) and ``PriorStatistics.__add__``; ``MotionPrior.from_stat
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from videomocap.atomic import atomic_path
 from videomocap.prior.features import FeatureMap
 from videomocap.skeleton import Motion, Skeleton
 
@@ -163,20 +162,13 @@ class MotionPrior:
             accel_var=self.accel_var,
             limit_std=np.array(self.limit_std),
         )
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.npz")
-        os.close(fd)
-        try:
+        with atomic_path(path, suffix=".tmp.npz") as tmp:
             with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
                 for name, array in arrays.items():
                     info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
                     info.compress_type = zipfile.ZIP_DEFLATED
                     with archive.open(info, "w") as handle:
                         np.lib.format.write_array(handle, np.asarray(array, order="C"), allow_pickle=False)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
 
     @classmethod
     def load(cls, path: str | Path) -> MotionPrior:

@@ -12,7 +12,6 @@ import json
 import math
 import os
 import queue
-import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from videomocap.atomic import write_text_atomic
 from videomocap.errors import FormatError, SourceError
 
 
@@ -144,15 +144,7 @@ def read_sidecar(path: str | os.PathLike) -> DepthSidecar:
 def write_json_atomic(path: str | os.PathLike, record: dict) -> Path:
     """Write ``record`` as indented JSON to ``path`` through a temporary file and a rename."""
     path = Path(path)
-    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(record, f, indent=1)
-            f.write("\n")
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, json.dumps(record, indent=1) + "\n")
     return path
 
 

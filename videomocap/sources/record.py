@@ -18,6 +18,7 @@ from pathlib import Path
 
 import cv2
 
+from videomocap.atomic import publish, write_bytes_atomic
 from videomocap.errors import SourceError
 from videomocap.sources.base import Frame, FrameSource, depth_to_units
 from videomocap.sources.oni import OniWriter
@@ -36,12 +37,6 @@ class RecordResult:
     dropped: int
     interrupted: bool
     kind: str
-
-
-def _write_bytes_atomic(path: Path, data: bytes) -> None:
-    temp = path.with_name(f".{path.name}.part")
-    temp.write_bytes(data)
-    os.replace(temp, path)
 
 
 class _VideoOut:
@@ -63,7 +58,7 @@ class _VideoOut:
 
     def close(self) -> None:
         self.writer.release()
-        os.replace(self.temp, self.out)
+        publish(self.temp, self.out)
 
 
 class _OniOut:
@@ -109,10 +104,10 @@ class _SequenceOut:
         name = f"{self.count:06d}.png"
         if self.has_depth:
             _, png = cv2.imencode(".png", depth_to_units(frame.depth, DEPTH_SCALE))
-            _write_bytes_atomic(self.out / "depth" / name, png.tobytes())
+            write_bytes_atomic(self.out / "depth" / name, png.tobytes())
         if self.has_color:
             _, png = cv2.imencode(".png", cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR))
-            _write_bytes_atomic(self.out / "color" / name, png.tobytes())
+            write_bytes_atomic(self.out / "color" / name, png.tobytes())
         self.count += 1
 
     def close(self) -> None:

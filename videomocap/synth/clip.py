@@ -10,13 +10,12 @@ Layout of ``out_dir``: ``rgb/NNNNNN.jpg``, ``parts/NNNNNN.png`` (``PART_NAMES`` 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from videomocap.atomic import atomic_path, write_bytes_atomic, write_text_atomic
 from videomocap.body import KEYPOINT_NAMES, PART_NAMES, Body, Shape, random_outfit
 from videomocap.skeleton import Motion, load_amc, load_asf
 from videomocap.synth import appearance as looks
@@ -29,11 +28,7 @@ MODALITIES = ("rgb", "depth", "parts")
 
 def write_json(path: Path, value: object) -> None:
     """Atomic JSON write (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as handle:
-        json.dump(value, handle)
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(value))
 
 
 def write_image(path: Path, image: np.ndarray, quality: int = 92) -> None:
@@ -44,9 +39,7 @@ def write_image(path: Path, image: np.ndarray, quality: int = 92) -> None:
     ok, encoded = cv2.imencode(path.suffix, np.ascontiguousarray(data), params)
     if not ok:
         raise OSError(f"cannot encode {path}")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(encoded.tobytes())
-    os.replace(tmp, path)
+    write_bytes_atomic(path, encoded.tobytes())
 
 
 def clip_camera(rng: np.random.Generator, body: Body, motion: Motion, frames: np.ndarray, kind: str,
@@ -176,12 +169,11 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
     import imageio_ffmpeg
 
     h, w = frames[0].shape[:2]
-    tmp = path.with_name(f".{path.stem}.tmp.mp4")
-    writer = imageio_ffmpeg.write_frames(str(tmp), (w - w % 2, h - h % 2), fps=max(1.0, float(fps)), codec="libx264",
-                                         pix_fmt_out="yuv420p", macro_block_size=1, quality=7)
-    writer.send(None)
-    for frame in frames:
-        writer.send(np.ascontiguousarray(frame[: h - h % 2, : w - w % 2]))
-    writer.close()
-    os.replace(tmp, path)
+    with atomic_path(path, suffix=".mp4") as tmp:
+        writer = imageio_ffmpeg.write_frames(str(tmp), (w - w % 2, h - h % 2), fps=max(1.0, float(fps)),
+                                             codec="libx264", pix_fmt_out="yuv420p", macro_block_size=1, quality=7)
+        writer.send(None)
+        for frame in frames:
+            writer.send(np.ascontiguousarray(frame[: h - h % 2, : w - w % 2]))
+        writer.close()
 

@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from videomocap.atomic import write_text_atomic
 from videomocap.errors import FormatError
 
 
@@ -127,19 +126,4 @@ def write_joints_json(path: str | Path, track: JointsTrack) -> None:
     if track.parents is not None:
         data["parents"] = [int(p) for p in track.parents]
     data["frames"] = frames
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as file:
-            json.dump(data, file, separators=(",", ":"))
-        _umask_mode(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _umask_mode(path: str) -> None:
-    """Give a ``mkstemp`` file (mode 0600) the mode a plain ``open`` would have."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
+    write_text_atomic(path, json.dumps(data, separators=(",", ":")))

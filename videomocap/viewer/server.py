@@ -16,15 +16,14 @@ from __future__ import annotations
 import base64
 import json
 import mimetypes
-import os
 import re
-import tempfile
 import threading
 from collections.abc import Callable
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
+from videomocap.atomic import write_text_atomic
 from videomocap.viewer.sources import ViewSource
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
@@ -107,15 +106,7 @@ def export_html(
         encoded = base64.b64encode(video.read_bytes()).decode("ascii")
         video_url = f"data:{video_type(video)};base64,{encoded}"
     page = render_page(web_dir, describe(main, compare, video_url))
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as file:
-            file.write(page)
-        _umask_mode(tmp)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(out, page)
     return out
 
 
@@ -297,9 +288,3 @@ def serve(
         except KeyboardInterrupt:
             pass
 
-
-def _umask_mode(path: str) -> None:
-    """Give a ``mkstemp`` file (mode 0600) the mode a plain ``open`` would have."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
