@@ -98,7 +98,7 @@ def latency(model: Path, threads: int, runs: int = 200) -> float:
     return float(1000 * np.median(times))
 
 
-def video_fps(model: Path, repeats: int) -> dict:
+def video_fps(model: Path, repeats: int, flip_test: bool = True) -> dict:
     """``detect`` frames/s on the real video (decoding included) and decode-only frames/s."""
     from videomocap.sources import open_source
 
@@ -109,7 +109,7 @@ def video_fps(model: Path, repeats: int) -> dict:
         with open_source(video) as source:
             n = sum(1 for _ in source)
         decode_best = max(decode_best, n / (time.perf_counter() - t))
-        det = KeypointDetector(model, threads=2)
+        det = KeypointDetector(model, threads=2, flip_test=flip_test)
         tracker = PersonTracker(det)
         t = time.perf_counter()
         frames = 0
@@ -121,7 +121,7 @@ def video_fps(model: Path, repeats: int) -> dict:
         redetections = tracker.redetections
     return {"file": str(video.relative_to(data_root())), "frames": frames, "detect_fps_best": round(best, 1),
             "decode_only_fps_best": round(decode_best, 1), "whole_frame_searches": redetections,
-            "repeats": repeats, "threads": 2, "load_avg_1min": os.getloadavg()[0]}
+            "repeats": repeats, "threads": 2, "flip_test": flip_test, "load_avg_1min": os.getloadavg()[0]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -183,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         }
     if "video" not in skip:
         result["video"] = video_fps(model, args.repeats)
+        result["video_no_flip_test"] = video_fps(model, args.repeats, flip_test=False)
     result["joint_names"] = list(KEYPOINT_NAMES)
     result["load_avg_1min_end"] = os.getloadavg()[0]
     print(json.dumps(result))

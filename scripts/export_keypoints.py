@@ -74,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bench", help="bench_keypoints.py JSON to record as measured accuracy")
     parser.add_argument("--log", help="training log.jsonl to summarise (default: beside the checkpoint)")
     parser.add_argument("--save-weights", action="store_true", help="also write the state dict as NAME.pt")
+    parser.add_argument("--attempts", help="JSON list of the earlier attempts and what each measured")
+    parser.add_argument("--before", action="append", default=[], help="checkpoint whose training run came first "
+                        "(--init chains): its command and evals are recorded too")
     args = parser.parse_args(argv)
     state = torch.load(args.checkpoint, weights_only=True)
     config = state["config"]
@@ -105,6 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     evals = []
     if log_path.exists():
         evals = [json.loads(line) for line in log_path.read_text().splitlines() if '"eval"' in line]
+    earlier = []
+    for before in args.before:
+        b = torch.load(before, weights_only=True)
+        b_log = Path(before).with_name("log.jsonl")
+        b_evals = [json.loads(x) for x in b_log.read_text().splitlines() if '"eval"' in x] if b_log.exists() else []
+        earlier.append({"checkpoint": before, "command": "OMP_WAIT_POLICY=PASSIVE python " + " ".join(
+            config_argv(b["config"])), "step": b.get("step"), "selected_eval": b.get("record"), "evals": b_evals})
     sidecar = {
         "what": "videomocap 2D keypoint network: ShuffleNetV2 (0.5x widths, hand-written, no pretrained weights) "
                 f"+ {'heatmap (stride 8)' if heatmap else 'SimCC'} head; one person per crop",
@@ -126,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
                        "--seed 2 -o build/kp_synth/val && python scripts/render_keypoint_shard.py --split train "
                        "--count 8000 --seed 1 -o build/kp_synth/train && OMP_WAIT_POLICY=PASSIVE python "
                        + " ".join(config_argv(config)),
+            "earlier_runs": earlier,
             "config": config, "step": state.get("step"), "selected_by": "LSP val PCK@0.2 (real_train/lsp val)",
             "selected_eval": state.get("record"), "evals": evals,
             "data": TRAINING_DATA,
@@ -134,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
             "never_used": "shared/data/real (measurement only) was never used for training or selection",
         },
     }
+    if args.attempts:
+        sidecar["attempts"] = json.loads(Path(args.attempts).read_text())
     if args.bench:
         sidecar["measured"] = json.loads(Path(args.bench).read_text())
     side = out.with_suffix(".json")
@@ -168,8 +181,10 @@ def decoding_layout(net, config: dict) -> dict:
 
 def config_argv(config: dict) -> list[str]:
     argv = ["scripts/train_keypoints.py"]
-    for key in ("out", "head", "sigma", "hidden", "minutes", "eval_minutes", "threads", "height", "width", "seed"):
-        argv += [f"--{key.replace('_', '-')}", str(config[key])]
+    for key in ("out", "init", "head", "sigma", "hidden", "minutes", "eval_minutes", "lr", "real_ratio", "threads",
+                "height", "width", "seed"):
+        if config.get(key) is not None:
+            argv += [f"--{key.replace('_', '-')}", str(config[key])]
     return argv
 
 

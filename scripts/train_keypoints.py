@@ -143,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--eval-minutes", type=float, default=5.0)
     parser.add_argument("--no-resume", action="store_true")
+    parser.add_argument("--init", help="start from this checkpoint's weights (a new schedule and optimiser)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -168,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
     model = build_model(vars(args))
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     step, elapsed, best = 0, 0.0, -1.0
+    if args.init and not (out / "last.pt").exists():
+        model.load_state_dict(torch.load(args.init, weights_only=True)["model"])
+        emit({"event": "init", "from": args.init})
     if not args.no_resume and (out / "last.pt").exists():
         state = torch.load(out / "last.pt", weights_only=True)
         model.load_state_dict(state["model"])
