@@ -174,7 +174,9 @@ def test_models_load_once_per_ray_worker(engine, tmp_path):
     by_worker: dict[int, list[int]] = {}
     for record in records:
         by_worker.setdefault(record["worker"]["pid"], []).append(record["worker"]["models_loaded"])
-    # a Ray worker process serves many items; in each, the ASF was loaded on its first item only
+    # A Ray worker process serves many items; in each, the ASF was loaded on its first item only:
+    # the worker's load count stays the same over all its items. (The count is per process, and
+    # the module's Ray workers may have loaded other models for earlier tests, so it need not be 1.)
     assert sum(len(v) for v in by_worker.values()) == 6
     for loads in by_worker.values():
-        assert loads == [1] * len(loads)
+        assert loads[0] >= 1 and loads == [loads[0]] * len(loads)
