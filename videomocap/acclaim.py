@@ -20,7 +20,7 @@ import math
 import re
 import warnings
 import zlib
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -647,12 +647,6 @@ def write_amc(path: str | Path, amc: Amc) -> None:
             writer.write_frame(int(number), {bone: table[t] for bone, table in zip(amc.bones, tables, strict=True)})
 
 
-def iter_amc_frames(amc: Amc) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
-    """``(frame_number, {bone: values})`` per frame, in order."""
-    for t, number in enumerate(amc.frames):
-        yield int(number), {bone: amc.values[bone][t] for bone in amc.bones}
-
-
 __all__ = [
     "Amc",
     "AmcWriter",
@@ -661,7 +655,6 @@ __all__ = [
     "AsfRoot",
     "FormatError",
     "format_asf",
-    "iter_amc_frames",
     "read_amc",
     "read_asf",
     "write_amc",
