@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from videomocap.body import KEYPOINT_NAMES
-from videomocap.keypoint_model.network import MEAN, STD, HeatmapNet, KeypointNet
+from videomocap.keypoint_model.network import MEAN, STD, HeatmapNet, KeypointNet, build_model
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -58,15 +58,6 @@ class Exported(torch.nn.Module):
         return self.net(image)
 
 
-def build(config: dict) -> torch.nn.Module:
-    widths = tuple(int(w) for w in str(config["widths"]).split(","))
-    if config.get("head", "simcc") == "heatmap":
-        return HeatmapNet(height=int(config["height"]), width=int(config["width"]), widths=widths,
-                          hidden=int(config["hidden"]))
-    return KeypointNet(height=int(config["height"]), width=int(config["width"]), widths=widths,
-                       hidden=int(config["hidden"]))
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("checkpoint")
@@ -80,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     state = torch.load(args.checkpoint, weights_only=True)
     config = state["config"]
-    net = build(config)
+    net = build_model(config)
     net.load_state_dict(state["model"])
     net.eval()
     out = Path(args.out)

@@ -31,7 +31,7 @@ from videomocap.detection import decode_heatmaps, decode_simcc
 from videomocap.keypoint_model import data
 from videomocap.keypoint_model.network import (
     HeatmapNet,
-    KeypointNet,
+    build_model,
     heatmap_loss,
     heatmap_targets,
     simcc_loss,
@@ -110,16 +110,6 @@ def predict(model, crops: np.ndarray, batch: int = 64) -> np.ndarray:
 def eval_set(people, size):
     crops, kps = zip(*[data.augment(p, None, size, [], train=False) for p in people], strict=True)
     return np.stack(crops), np.stack(kps)
-
-
-def build_model(config: dict) -> torch.nn.Module:
-    """The network a run's ``config`` (its arguments) describes."""
-    widths = tuple(int(w) for w in str(config["widths"]).split(","))
-    if config.get("head", "simcc") == "heatmap":
-        return HeatmapNet(height=int(config["height"]), width=int(config["width"]), widths=widths,
-                          hidden=int(config["hidden"]))
-    return KeypointNet(height=int(config["height"]), width=int(config["width"]), widths=widths,
-                       hidden=int(config["hidden"]))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -166,3 +166,11 @@ def heatmap_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     b, k = logits.shape[:2]
     logp = torch.log_softmax(logits.reshape(b, k, -1), -1)
     return -(target.reshape(b, k, -1) * logp).sum(-1)
+
+
+def build_model(config: dict) -> nn.Module:
+    """The network a training run's ``config`` (its arguments: ``widths``, ``head``, ``height``,
+    ``width``, ``hidden``) describes; the trainer and the exporter both build it here."""
+    widths = tuple(int(w) for w in str(config["widths"]).split(","))
+    net = HeatmapNet if config.get("head", "simcc") == "heatmap" else KeypointNet
+    return net(height=int(config["height"]), width=int(config["width"]), widths=widths, hidden=int(config["hidden"]))
