@@ -22,12 +22,30 @@ from videomocap.body import KEYPOINT_NAMES
 from videomocap.detection import roi_affine, roi_from_box
 
 K = len(KEYPOINT_NAMES)
-LIMBS12 = [KEYPOINT_NAMES.index(n) for n in (
-    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
-    "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle")]
+LIMBS12 = [
+    KEYPOINT_NAMES.index(n)
+    for n in (
+        "left_shoulder",
+        "right_shoulder",
+        "left_elbow",
+        "right_elbow",
+        "left_wrist",
+        "right_wrist",
+        "left_hip",
+        "right_hip",
+        "left_knee",
+        "right_knee",
+        "left_ankle",
+        "right_ankle",
+    )
+]
 # index of each keypoint's mirror image (left <-> right), for flips and the symmetric loss
-FLIP = np.array([KEYPOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
-                 for n in KEYPOINT_NAMES])
+FLIP = np.array(
+    [
+        KEYPOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
+        for n in KEYPOINT_NAMES
+    ]
+)
 
 _COCO = {n: n for n in KEYPOINT_NAMES[:17]}
 _LIMB_NAMES = {n: n for n in KEYPOINT_NAMES[5:17]}
@@ -35,11 +53,19 @@ _LIMB_NAMES = {n: n for n in KEYPOINT_NAMES[5:17]}
 NAME_MAPS: dict[str, dict[str, str]] = {
     "lsp": {**_LIMB_NAMES, "neck": "neck", "head_top": "head_top"},
     "lspet": {**_LIMB_NAMES, "neck": "neck", "head_top": "head_top"},
-    # image-side labels: stored under the left_/right_ names of the image side, loss symmetric
-    "buffy": {"image_left_shoulder": "left_shoulder", "image_left_elbow": "left_elbow",
-              "image_left_wrist": "left_wrist", "image_right_shoulder": "right_shoulder",
-              "image_right_elbow": "right_elbow", "image_right_wrist": "right_wrist"},
-    "coco": _COCO, "ochuman": _COCO,
+    # image-side labels: stored under the left_/right_ names of the image side, loss symmetric;
+    # head_top is the head stick's end away from the torso, as LSP's (head_bottom: not our neck)
+    "buffy": {
+        "head_top": "head_top",
+        "image_left_shoulder": "left_shoulder",
+        "image_left_elbow": "left_elbow",
+        "image_left_wrist": "left_wrist",
+        "image_right_shoulder": "right_shoulder",
+        "image_right_elbow": "right_elbow",
+        "image_right_wrist": "right_wrist",
+    },
+    "coco": _COCO,
+    "ochuman": _COCO,
     "mpii": {**_LIMB_NAMES, "pelvis": "pelvis", "upper_neck": "neck", "head_top": "head_top"},
     "mhp": {**_LIMB_NAMES, "pelvis": "pelvis", "upper_neck": "neck", "head_top": "head_top"},
     # AI Challenger's and CrowdPose's "neck" is the neck base (between the shoulders): not ours
@@ -85,8 +111,14 @@ def map_keypoints(values: list[float], names: list[str], mapping: dict[str, str]
     return out
 
 
-def load_coco_people(annotations: str | Path, mapping: dict[str, str], split: str | None, source: str,
-                     symmetric: bool = False, in_memory: bool = True) -> list[Person]:
+def load_coco_people(
+    annotations: str | Path,
+    mapping: dict[str, str],
+    split: str | None,
+    source: str,
+    symmetric: bool = False,
+    in_memory: bool = True,
+) -> list[Person]:
     """The persons of a COCO-keypoint file (``real_train`` / ``real`` layout) of ``split``
     (``None``: all), keypoints mapped by ``mapping``; persons left with no labelled point are
     dropped."""
@@ -120,8 +152,9 @@ def load_real_train(root: str | Path, split: str) -> list[Person]:
     root = Path(root)
     people: list[Person] = []
     for name in ("lsp", "lspet", "buffy"):
-        people += load_coco_people(root / name / "annotations.json", NAME_MAPS[name], split, name,
-                                   name in SYMMETRIC_SETS)
+        people += load_coco_people(
+            root / name / "annotations.json", NAME_MAPS[name], split, name, name in SYMMETRIC_SETS
+        )
     for folder in sorted((root / "mmpose_tests").glob("*/annotations.json")):
         name = folder.parent.name
         people += load_coco_people(folder, NAME_MAPS[name], split, name)
@@ -160,11 +193,12 @@ def _background_patch(rng: np.random.Generator, backgrounds: list[np.ndarray], h
     bg = cv2.resize(bg, (max(w, int(bg.shape[1] * scale + 1)), max(h, int(bg.shape[0] * scale + 1))))
     y = int(rng.integers(0, bg.shape[0] - h + 1))
     x = int(rng.integers(0, bg.shape[1] - w + 1))
-    return bg[y:y + h, x:x + w]
+    return bg[y : y + h, x : x + w]
 
 
-def augment(person: Person, rng: np.random.Generator, size: tuple[int, int], backgrounds: list[np.ndarray],
-            train: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def augment(
+    person: Person, rng: np.random.Generator, size: tuple[int, int], backgrounds: list[np.ndarray], train: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """One crop ``(H, W, 3) uint8`` and its keypoints ``(24, 3)`` in crop pixels (visibility 0
     where the point left the crop) for input ``size = (H, W)``. Training: box scale 1.0-1.5 x
     the 1.25 x box, centre shift, rotation, flips with left/right swap, half-body crops, colour,
@@ -191,17 +225,20 @@ def augment(person: Person, rng: np.random.Generator, size: tuple[int, int], bac
             angle = float(np.clip(rng.normal(0.0, 25.0), -60, 60))
     matrix = roi_affine(center, roi_size, (height, width), angle)
     border = cv2.BORDER_CONSTANT
-    crop = cv2.warpAffine(image, matrix, (width, height), flags=cv2.INTER_LINEAR, borderMode=border,
-                          borderValue=(0, 0, 0))
+    crop = cv2.warpAffine(
+        image, matrix, (width, height), flags=cv2.INTER_LINEAR, borderMode=border, borderValue=(0, 0, 0)
+    )
     if train and backgrounds:  # outside the photo: another photo, not a constant border
-        inside = cv2.warpAffine(np.full(image.shape[:2], 255, np.uint8), matrix, (width, height),
-                                flags=cv2.INTER_NEAREST, borderValue=0)
+        inside = cv2.warpAffine(
+            np.full(image.shape[:2], 255, np.uint8), matrix, (width, height), flags=cv2.INTER_NEAREST, borderValue=0
+        )
         if (inside < 255).any():
             crop = np.where(inside[..., None] == 255, crop, _background_patch(rng, backgrounds, height, width))
     points = kp[:, :2] @ matrix[:, :2].T + matrix[:, 2]
     out = np.concatenate([points, kp[:, 2:]], axis=1).astype(np.float32)
-    outside = ((points[:, 0] < -0.5) | (points[:, 0] > width - 0.5)
-               | (points[:, 1] < -0.5) | (points[:, 1] > height - 0.5))
+    outside = (
+        (points[:, 0] < -0.5) | (points[:, 0] > width - 0.5) | (points[:, 1] < -0.5) | (points[:, 1] > height - 0.5)
+    )
     out[outside, 2] = 0
     if not train:
         return crop, out
@@ -242,7 +279,7 @@ def _occlude(crop: np.ndarray, rng: np.random.Generator, backgrounds: list[np.nd
         oh, ow = int(h * rng.uniform(0.1, 0.4)), int(w * rng.uniform(0.1, 0.45))
         y, x = int(rng.integers(0, h - oh)), int(rng.integers(0, w - ow))
         patch = _background_patch(rng, backgrounds, oh, ow)
-        crop[y:y + oh, x:x + ow] = patch
+        crop[y : y + oh, x : x + ow] = patch
     return crop
 
 
