@@ -165,6 +165,43 @@ class Engine:
         self.close(cancel=kind is not None)
 
 
+class Schedule:
+    """The bookkeeping both engines share: ``items`` taken in order, at most ``limit`` in flight,
+    each launch counted in ``attempts``, items whose worker died run again first. ``launch(index,
+    item)`` starts one item and returns its handle (a future, a Ray object ref); ``running`` maps
+    handles to ``(index, item)``."""
+
+    def __init__(self, items: Iterable[Any], limit: int, launch: Callable[[int, Any], Any]):
+        self._pending = iter(enumerate(items))
+        self._limit = limit
+        self._launch = launch
+        self.attempts: dict[int, int] = {}
+        self.running: dict[Any, tuple[int, Any]] = {}
+        self.retry: list[tuple[int, Any]] = []
+
+    def _submit(self, index: int, item: Any) -> None:
+        self.attempts[index] = self.attempts.get(index, 0) + 1
+        self.running[self._launch(index, item)] = (index, item)
+
+    def refill(self) -> None:
+        while len(self.running) < self._limit:
+            if self.retry:
+                self._submit(*self.retry.pop(0))
+                continue
+            try:
+                self._submit(*next(self._pending))
+            except StopIteration:
+                return
+
+    def worker_died(self, index: int, item: Any, max_retries: int, error: str) -> Outcome | None:
+        """The failed Outcome once ``item`` has died ``max_retries`` + 1 times, else None (it is
+        queued to run again)."""
+        if self.attempts[index] > max_retries:
+            return Outcome(index=index, error=error, attempts=self.attempts[index])
+        self.retry.append((index, item))
+        return None
+
+
 def default_workers() -> int:
     """The cores this process may use (``os.sched_getaffinity``), at least 1."""
     try:

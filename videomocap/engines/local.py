@@ -12,11 +12,11 @@ from __future__ import annotations
 import multiprocessing
 import signal
 from collections.abc import Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from videomocap.engines import Engine, Outcome, call_item, default_workers, limit_threads
+from videomocap.engines import Engine, Outcome, Schedule, call_item, default_workers, limit_threads
 
 
 def _init_worker() -> None:
@@ -48,50 +48,40 @@ class LocalEngine(Engine):
 
     def map(self, func_path: str, items: Iterable[Any], options: dict | None = None) -> Iterator[Outcome]:
         options = dict(options or {})
-        pending = iter(enumerate(items))
-        attempts: dict[int, int] = {}
-        running: dict[Future, tuple[int, Any]] = {}
-        retry: list[tuple[int, Any]] = []
-
-        def submit(index: int, item: Any) -> None:
-            attempts[index] = attempts.get(index, 0) + 1
-            running[self._start().submit(call_item, func_path, item, options, index)] = (index, item)
-
-        def refill() -> None:
-            while len(running) < self.workers:
-                if retry:
-                    submit(*retry.pop(0))
-                    continue
-                try:
-                    submit(*next(pending))
-                except StopIteration:
-                    return
-
-        refill()
-        while running:
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
+        schedule = Schedule(items, self.workers, lambda index, item: self._launch(func_path, item, options, index))
+        schedule.refill()
+        while schedule.running:
+            done, _ = wait(schedule.running, return_when=FIRST_COMPLETED)
             broken = False
             for future in done:
-                index, item = running.pop(future)
+                index, item = schedule.running.pop(future)
                 try:
                     outcome = future.result()
-                except BrokenProcessPool:
+                except (BrokenProcessPool, CancelledError):  # cancelled: dropped with a pool that broke
                     broken = True
-                    if attempts[index] > self.max_retries:
-                        yield Outcome(index=index, error=f"WorkerDied: a worker process died running this item "
-                                      f"{attempts[index]} times", attempts=attempts[index])
-                    else:
-                        retry.append((index, item))
+                    count = schedule.attempts[index]
+                    reason = f"WorkerDied: a worker process died running this item {count} times"
+                    failed = schedule.worker_died(index, item, self.max_retries, reason)
+                    if failed is not None:
+                        yield failed
                     continue
-                outcome.attempts = attempts[index]
+                outcome.attempts = schedule.attempts[index]
                 yield outcome
             if broken:
                 # Every item of a broken pool fails with it: recycle the pool, resubmit them all.
-                retry.extend(running.values())
-                running.clear()
-                retry.sort(key=lambda pair: pair[0])
+                schedule.retry.extend(schedule.running.values())
+                schedule.running.clear()
+                schedule.retry.sort(key=lambda pair: pair[0])
                 self._discard_pool()
-            refill()
+            schedule.refill()
+
+    def _launch(self, func_path: str, item: Any, options: dict, index: int) -> Future:
+        try:
+            return self._start().submit(call_item, func_path, item, options, index)
+        except BrokenProcessPool:
+            # A worker died since the last wait: a new pool; the old pool's items come back broken and run again.
+            self._discard_pool()
+            return self._start().submit(call_item, func_path, item, options, index)
 
     def _discard_pool(self) -> None:
         pool, self._pool = self._pool, None

@@ -23,7 +23,7 @@ try:
 except ImportError as error:  # pragma: no cover - depends on the install
     raise ImportError("the ray engine needs Ray: pip install 'videomocap[ray]'") from error
 
-from videomocap.engines import THREAD_ENV, Engine, Outcome, call_item, default_workers
+from videomocap.engines import THREAD_ENV, Engine, Outcome, Schedule, call_item, default_workers
 
 
 @ray.remote(num_cpus=1, max_retries=0)
@@ -56,47 +56,32 @@ class RayEngine(Engine):
 
     def map(self, func_path: str, items: Iterable[Any], options: dict | None = None) -> Iterator[Outcome]:
         options_ref = ray.put(dict(options or {}))
-        pending = iter(enumerate(items))
-        attempts: dict[int, int] = {}
-        running: dict = {}
-        retry: list[tuple[int, Any]] = []
-
-        def submit(index: int, item: Any) -> None:
-            attempts[index] = attempts.get(index, 0) + 1
-            running[videomocap_item.remote(func_path, item, options_ref, index)] = (index, item)
-
-        def refill() -> None:
-            while len(running) < self.workers:
-                if retry:
-                    submit(*retry.pop(0))
-                    continue
-                try:
-                    submit(*next(pending))
-                except StopIteration:
-                    return
-
+        schedule = Schedule(
+            items, self.workers, lambda index, item: videomocap_item.remote(func_path, item, options_ref, index)
+        )
         try:
-            refill()
-            while running:
-                self._running = list(running)
-                done, _ = ray.wait(list(running), num_returns=1)
+            schedule.refill()
+            while schedule.running:
+                self._running = list(schedule.running)
+                done, _ = ray.wait(list(schedule.running), num_returns=1)
                 for ref in done:
-                    index, item = running.pop(ref)
+                    index, item = schedule.running.pop(ref)
                     try:
                         outcome = ray.get(ref)
                     except ray.exceptions.RayError as error:
-                        if attempts[index] > self.max_retries:
-                            reason = " ".join(str(error).split())[:300]
-                            yield Outcome(index=index, attempts=attempts[index],
-                                          error=f"WorkerDied: {type(error).__name__} {attempts[index]} times: {reason}")
-                        else:
-                            retry.append((index, item))
+                        reason = " ".join(str(error).split())[:300]
+                        count = schedule.attempts[index]
+                        failed = schedule.worker_died(
+                            index, item, self.max_retries, f"WorkerDied: {type(error).__name__} {count} times: {reason}"
+                        )
+                        if failed is not None:
+                            yield failed
                         continue
-                    outcome.attempts = attempts[index]
+                    outcome.attempts = schedule.attempts[index]
                     yield outcome
-                refill()
+                schedule.refill()
         finally:
-            self._running = list(running)
+            self._running = list(schedule.running)
 
     def close(self, cancel: bool = False) -> None:
         if cancel:
