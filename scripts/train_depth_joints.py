@@ -1,0 +1,478 @@
+"""Render synthetic Kinect depth, train the depth joint network, export it to ONNX.
+
+    .venv/bin/python scripts/train_depth_joints.py render --split train --shards 0:20 --out build/depthnet/data
+    .venv/bin/python scripts/train_depth_joints.py render --split val --shards 0:2 --out build/depthnet/data
+    .venv/bin/python scripts/train_depth_joints.py train --minutes 45 --run build/depthnet/run
+    .venv/bin/python scripts/train_depth_joints.py export --run build/depthnet/run --out models/depth_joints.onnx
+
+Data (``render``): shard ``i`` of a split is drawn from ``seed, split, i`` (reproducible,
+resumable: a finished shard's ``.npz`` is written last, atomically). Each sample: a random CMU
+clip of the split's subjects (``SPLITS``: test subjects 03, 17, 29 are never used; 14 is the
+validation subject), a random frame, a random body (shape, outfit), a Kinect v1-like camera
+(320 x 240, 56.5-59 degrees, 0.5-2.1 m high, 1.5-4.5 m away, aimed near the person, moved back
+until the body is in view) in a room (floor and walls), the Kinect sensor model
+(``videomocap.synth.sensor.kinect_depth``). Stored per shard: ``depth (N, 240, 320) uint16`` mm,
+``mask`` (body pixels with a reading, bit-packed), ``joints (N, J, 3)`` camera-frame metres
+(``DEPTH_JOINT_NAMES``) and ``intrinsics (N, 4)`` fx fy cx cy.
+
+Training (``train``): crops cut as ``videomocap.depth_detection.crop_depth`` does at run time
+(jittered box, mask dilated/eroded at random, so the net sees segmenter-like masks), the
+``DepthJointNet`` of ``videomocap.keypoint_model.depth_network``, L1 on soft-argmax pixel
+coordinates and the depth offsets, AdamW with a cosine schedule for ``--minutes`` of wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from videomocap.atomic import atomic_path  # noqa: E402
+from videomocap.depth_detection import DEPTH_JOINT_NAMES  # noqa: E402
+
+# CMU subjects per split: 03, 17 and 29 are the held-out test subjects (scripts/bench_depth.py)
+SPLITS = {
+    "train": ("01", "02", "05", "07", "09", "11", "13", "16", "55", "60", "61", "127", "135"),
+    "val": ("14",),
+}
+TEST_SUBJECTS = ("03", "17", "29")
+SPLIT_CODE = {"train": 1, "val": 2}
+
+
+def split_clips(split: str) -> list[tuple[str, str, float]]:
+    """``(asf, amc, fps)`` of every CMU clip of ``split``'s subjects."""
+    import csv
+
+    from videomocap.body import data_root
+
+    cmu = data_root() / "cmu"
+    rows = list(csv.DictReader(open(cmu / "manifest.tsv"), delimiter="\t"))
+    asf = {r["subject"]: str(cmu / r["path"]) for r in rows if r["path"].endswith(".asf.gz")}
+    subjects = SPLITS[split]
+    assert not set(subjects) & set(TEST_SUBJECTS)
+    return [
+        (asf[r["subject"]], str(cmu / r["path"]), float(r["fps"] or 120))
+        for r in rows
+        if r["path"].endswith(".amc.gz") and r["subject"] in subjects and r["subject"] in asf
+    ]
+
+
+def random_kinect(rng: np.random.Generator, centre: np.ndarray, points: np.ndarray):
+    """A Kinect v1-like camera looking at ``centre`` (world metres), moved back along its ray
+    until every point of ``points (N, 3)`` is in view (3 % margin)."""
+    from videomocap.synth import cameras
+
+    hfov = math.radians(rng.uniform(56.5, 59.0))
+    fx = 160.0 / math.tan(hfov / 2.0)
+    azimuth = rng.uniform(0.0, 2.0 * math.pi)
+    distance = rng.uniform(1.5, 4.5)
+    eye = np.array(
+        [centre[0] + distance * math.sin(azimuth), rng.uniform(0.5, 2.1), centre[2] + distance * math.cos(azimuth)]
+    )
+    aim = centre + rng.normal(0.0, [0.15, 0.15, 0.15])
+    rotation, translation = cameras.look_at(eye, aim, roll=rng.normal(0.0, math.radians(1.5)))
+    camera = cameras.Camera(320, 240, fx, fx, 159.5, 119.5, rotation, translation, kind="kinect")
+    for _ in range(40):
+        pc = camera.to_camera(points)
+        px = camera.project(pc)
+        if (
+            (pc[:, 2] > 0.5).all()
+            and (px[:, 0] > 10).all()
+            and (px[:, 0] < 310).all()
+            and (px[:, 1] > 7).all()
+            and (px[:, 1] < 233).all()
+        ):
+            break
+        position = camera.position - camera.rotation[2] * 0.2
+        camera = cameras.Camera(320, 240, fx, fx, 159.5, 119.5, rotation, -rotation @ position, kind="kinect")
+    return camera
+
+
+def render_shard(path: Path, split: str, shard: int, size: int, seed: int, renderer) -> dict:
+    """Render one shard to ``path`` (``.npz``); deterministic for (split, shard, seed)."""
+    from videomocap.body import Body, Shape, random_outfit
+    from videomocap.skeleton import forward_kinematics, load_amc, load_asf
+    from videomocap.synth import sample
+
+    rng = np.random.default_rng([seed, SPLIT_CODE[split], shard])
+    clips = split_clips(split)
+    chosen = [clips[i] for i in rng.choice(len(clips), size=min(8, len(clips)), replace=False)]
+    skeletons, motions, bodies = {}, {}, {}
+    depth = np.zeros((size, 240, 320), np.uint16)
+    mask = np.zeros((size, 240, 320), bool)
+    joints = np.zeros((size, len(DEPTH_JOINT_NAMES), 3), np.float32)
+    intrinsics = np.zeros((size, 4), np.float32)
+    meta = []
+    for i in range(size):
+        c = int(rng.integers(len(chosen)))
+        asf, amc, fps = chosen[c]
+        if asf not in skeletons:
+            skeletons[asf] = load_asf(asf)
+        if amc not in motions:
+            motions[amc] = load_amc(amc, skeletons[asf], fps=fps).grounded()
+        motion = motions[amc]
+        b = (c, int(rng.integers(3)))
+        if b not in bodies:
+            shape = Shape.random(rng)
+            hair, clothes = random_outfit(rng, shape)
+            bodies[b] = Body.from_skeleton(motion.skeleton, shape, hair=hair, clothes=clothes)
+        body = bodies[b]
+        frame = int(rng.integers(motion.n_frames))
+        dofs = motion.dofs[frame]
+        landmarks = body.landmarks(dofs)
+        camera = random_kinect(rng, landmarks.mean(axis=0), landmarks)
+        reading, clean, parts = sample.render_depth(renderer, body, dofs, camera, rng)
+        mm = np.where(np.isfinite(reading), np.round(reading * 1000.0), 0).clip(0, 65535).astype(np.uint16)
+        depth[i] = mm
+        mask[i] = (parts < 254) & (mm > 0)
+        index = [motion.skeleton.index(n) for n in DEPTH_JOINT_NAMES]
+        joints[i] = camera.to_camera(forward_kinematics(motion.skeleton, dofs)[index])
+        intrinsics[i] = (camera.fx, camera.fy, camera.cx, camera.cy)
+        meta.append(f"{Path(amc).name}:{frame}")
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(
+                f,
+                depth=depth,
+                mask=np.packbits(mask, axis=-1),
+                joints=joints,
+                intrinsics=intrinsics,
+                meta=np.array(meta),
+            )
+    return {"split": split, "shard": shard, "images": size}
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    from videomocap.synth.render import Renderer
+
+    renderer = Renderer()
+    a, b = (int(x) for x in args.shards.split(":"))
+    out = Path(args.out) / args.split
+    out.mkdir(parents=True, exist_ok=True)
+    for shard in range(a, b):
+        path = out / f"shard_{shard:04d}.npz"
+        if path.exists():
+            continue
+        start = time.perf_counter()
+        cpu = time.process_time()
+        render_shard(path, args.split, shard, args.shard_size, args.seed, renderer)
+        print(
+            json.dumps(
+                {
+                    "shard": str(path),
+                    "seconds": round(time.perf_counter() - start, 1),
+                    "cpu_s": round(time.process_time() - cpu, 1),
+                    "load": os.getloadavg()[0],
+                }
+            ),
+            flush=True,
+        )
+    return 0
+
+
+def load_shards(folder: Path, limit: int | None = None) -> dict[str, np.ndarray]:
+    """Every finished shard under ``folder`` concatenated: depth, mask (unpacked), joints, intrinsics."""
+    parts: dict[str, list] = {"depth": [], "mask": [], "joints": [], "intrinsics": []}
+    for path in sorted(folder.glob("shard_*.npz"))[:limit]:
+        with np.load(path) as d:
+            parts["depth"].append(d["depth"])
+            parts["mask"].append(d["mask"])
+            parts["joints"].append(d["joints"])
+            parts["intrinsics"].append(d["intrinsics"])
+    return {k: np.concatenate(v) for k, v in parts.items()} if parts["depth"] else {}
+
+
+def make_batch(data: dict, index: np.ndarray, rng: np.random.Generator | None) -> tuple[np.ndarray, ...]:
+    """Crops and targets for samples ``index``: ``(x (B, 2, S, S), uv (B, J, 2) crop pixels,
+    z (B, J) offset units, matrices (B, 2, 3), z_ref (B,))``. ``rng``: augment (box jitter,
+    segmenter-like mask errors); None: the run-time crop."""
+    import cv2
+
+    from videomocap.depth_detection import BOX_SCALE, DEPTH_SCALE_M, INPUT_SIZE, crop_depth, crop_matrix, mask_box
+
+    xs, uvs, zs, mats, refs = [], [], [], [], []
+    for i in index:
+        depth = data["depth"][i].astype(np.float32) / 1000.0
+        mask = np.unpackbits(data["mask"][i], axis=-1)[:, :320].astype(bool)
+        if rng is not None:
+            r = rng.uniform()
+            if r < 0.2:
+                mask = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+            elif r < 0.45:  # a segmenter leaking into the floor or walls next to the person
+                grown = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+                mask = grown & (depth > 0)
+            rows = np.flatnonzero(mask.any(axis=1))
+            if len(rows) and rng.uniform() < 0.25:  # the floor removal eating the soles
+                cut = int(rng.uniform(0.0, 0.04) * (rows[-1] - rows[0]))
+                if cut:
+                    mask[rows[-1] - cut + 1 :] = False
+        box = mask_box(mask & (depth > 0), BOX_SCALE)
+        if box is None:
+            box = (np.array([160.0, 120.0]), 200.0)
+        centre, side = box
+        if rng is not None:
+            side *= rng.uniform(0.92, 1.12)
+            centre = centre + rng.normal(0.0, 0.03 * side, 2)
+        matrix = crop_matrix(centre, side, INPUT_SIZE)
+        x, z_ref = crop_depth(depth, mask, matrix, INPUT_SIZE)
+        fx, fy, cx, cy = data["intrinsics"][i]
+        j = data["joints"][i].astype(np.float64)
+        pix = np.stack([fx * j[:, 0] / j[:, 2] + cx, fy * j[:, 1] / j[:, 2] + cy], 1)
+        xs.append(x)
+        uvs.append(pix @ matrix[:, :2].T + matrix[:, 2])
+        zs.append((j[:, 2] - z_ref) / DEPTH_SCALE_M)
+        mats.append(matrix)
+        refs.append(z_ref)
+    return (
+        np.stack(xs),
+        np.stack(uvs).astype(np.float32),
+        np.stack(zs).astype(np.float32),
+        np.stack(mats),
+        np.array(refs),
+    )
+
+
+def evaluate(net, data: dict, batch: int = 64) -> dict:
+    """Mean 3D error (mm) and fraction within 10 cm on ``data`` with the run-time crop and the
+    run-time decoding (``decode_joints`` + ``backproject_joints``)."""
+    import torch
+
+    from videomocap.depth_detection import backproject_joints, decode_joints
+    from videomocap.sources.base import CameraIntrinsics
+
+    net.eval()
+    errors = []
+    with torch.no_grad():
+        for a in range(0, len(data["depth"]), batch):
+            index = np.arange(a, min(a + batch, len(data["depth"])))
+            x, _, _, mats, refs = make_batch(data, index, None)
+            logits, offsets = net(torch.from_numpy(x))
+            for k, i in enumerate(index):
+                uvz, _ = decode_joints(logits[k].numpy(), offsets[k].numpy(), net.stride)
+                fx, fy, cx, cy = data["intrinsics"][i]
+                pred = backproject_joints(uvz, mats[k], refs[k], CameraIntrinsics(320, 240, fx, fy, cx, cy))
+                errors.append(np.linalg.norm(pred - data["joints"][i], axis=1))
+    net.train()
+    e = np.array(errors)
+    return {
+        "mean_mm": float(1e3 * e.mean()),
+        "within_10cm": float((e < 0.1).mean()),
+        "per_joint_mm": [round(float(1e3 * v), 1) for v in e.mean(axis=0)],
+    }
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import torch
+
+    from videomocap.keypoint_model.depth_network import DepthJointNet, soft_argmax
+    from videomocap.keypoint_model.network import heatmap_loss, heatmap_targets
+
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(args.seed)
+    run = Path(args.run)
+    run.mkdir(parents=True, exist_ok=True)
+    config = {k: v for k, v in vars(args).items()}
+    (run / "config.json").write_text(json.dumps(config, indent=1))
+    val = load_shards(Path(args.data) / "val")
+    net = DepthJointNet(n_joints=len(DEPTH_JOINT_NAMES), hidden=args.hidden)
+    if args.init:
+        net.load_state_dict(torch.load(args.init, map_location="cpu")["model"])
+    optimiser = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=1e-4)
+    log = open(run / "log.jsonl", "a")
+    start, cpu0 = time.perf_counter(), time.process_time()
+    budget = 60.0 * args.minutes
+    train: dict = {}
+    loaded = -1
+    step, best = 0, float("inf")
+    size = 128
+    while True:
+        elapsed = time.perf_counter() - start
+        if elapsed > budget:
+            break
+        if step % 500 == 0:  # pick up shards the renderer finished meanwhile
+            n_files = len(list((Path(args.data) / "train").glob("shard_*.npz")))
+            if n_files != loaded:
+                train = load_shards(Path(args.data) / "train")
+                loaded = n_files
+        lr = args.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, elapsed / budget)))
+        if step < 200:
+            lr *= (step + 1) / 200
+        for group in optimiser.param_groups:
+            group["lr"] = lr
+        index = rng.integers(0, len(train["depth"]), args.batch)
+        x, uv, z, _, _ = make_batch(train, index, rng)
+        x, uv, z = torch.from_numpy(x), torch.from_numpy(uv), torch.from_numpy(z)
+        logits, offsets = net(x)
+        target = heatmap_targets(uv, size, size, net.stride, args.sigma)
+        ce = heatmap_loss(logits, target).mean()
+        puv, pz = soft_argmax(logits, offsets, net.stride)
+        l_uv = (puv - uv).abs().sum(-1).mean() / net.stride
+        l_z = (pz - z).abs().mean() * args.z_weight
+        loss = ce + l_uv + l_z
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        step += 1
+        if step % 50 == 0:
+            row = {
+                "step": step,
+                "wall_s": round(time.perf_counter() - start, 1),
+                "cpu_s": round(time.process_time() - cpu0, 1),
+                "load": round(os.getloadavg()[0], 2),
+                "lr": lr,
+                "ce": round(float(ce), 4),
+                "uv_cells": round(float(l_uv), 4),
+                "z": round(float(l_z), 4),
+                "train_images": int(len(train["depth"])),
+            }
+            if step % args.eval_every == 0:
+                row["val"] = {k: v for k, v in evaluate(net, val).items() if k != "per_joint_mm"}
+                if row["val"]["mean_mm"] < best:
+                    best = row["val"]["mean_mm"]
+                    torch.save(
+                        {"model": net.state_dict(), "config": config, "step": step, "val": row["val"]}, run / "best.pt"
+                    )
+            log.write(json.dumps(row) + "\n")
+            log.flush()
+    torch.save({"model": net.state_dict(), "config": config, "step": step}, run / "last.pt")
+    final = evaluate(net, val)
+    if final["mean_mm"] < best:
+        torch.save({"model": net.state_dict(), "config": config, "step": step, "val": final}, run / "best.pt")
+    log.write(json.dumps({"step": step, "final_val": final, "best_mm": min(best, final["mean_mm"])}) + "\n")
+    log.close()
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """The ``best.pt`` of ``--run`` to ONNX (opset 17) plus its sidecar."""
+    import hashlib
+
+    import torch
+
+    from videomocap.atomic import write_text_atomic
+    from videomocap.depth_detection import BOX_SCALE, CONFIDENCE_RADIUS, DEPTH_CLIP, DEPTH_SCALE_M, INPUT_SIZE
+    from videomocap.keypoint_model.depth_network import DepthJointNet
+
+    checkpoint = torch.load(Path(args.run) / "best.pt", map_location="cpu")
+    config = checkpoint["config"]
+    net = DepthJointNet(n_joints=len(DEPTH_JOINT_NAMES), hidden=int(config["hidden"]))
+    net.load_state_dict(checkpoint["model"])
+    net.eval()
+    out = Path(args.out)
+    dummy = torch.zeros(1, 2, INPUT_SIZE, INPUT_SIZE)
+    with atomic_path(out, suffix=".onnx") as tmp:
+        torch.onnx.export(
+            net,
+            (dummy,),
+            str(tmp),
+            input_names=["depth_crop"],
+            output_names=["heatmaps", "depth_offsets"],
+            opset_version=17,
+            dynamo=False,
+        )
+    sha = hashlib.sha256(out.read_bytes()).hexdigest()
+    figures = json.loads(Path(args.figures).read_text()) if args.figures else None
+    h = INPUT_SIZE // net.stride
+    sidecar = {
+        "what": "videomocap depth joint network: ShuffleNetV2 blocks + FPN head at stride 4 (hand-written, no "
+        "pretrained weights); per joint a heatmap and a dense depth-offset map; one person per crop",
+        "joint_names": list(DEPTH_JOINT_NAMES),
+        "joint_definition": "end point of the ASF bone of that name (root: its position), camera frame metres, "
+        "as joints_3d_camera of videomocap.synth",
+        "input": {
+            "name": "depth_crop",
+            "shape": [1, 2, INPUT_SIZE, INPUT_SIZE],
+            "size": INPUT_SIZE,
+            "dtype": "float32",
+            "box_scale": BOX_SCALE,
+            "depth_scale_m": DEPTH_SCALE_M,
+            "depth_clip": DEPTH_CLIP,
+            "crop": "square of box_scale x the larger side of the person mask's box, centred on it, "
+            "nearest-neighbour (videomocap.depth_detection.crop_matrix / crop_depth)",
+            "normalisation": "channel 0 = clip((depth - median person depth) / depth_scale_m, +-depth_clip) "
+            "on person pixels with a reading, 0 elsewhere; channel 1 = 1 there, 0 elsewhere",
+        },
+        "outputs": {"heatmaps": [1, len(DEPTH_JOINT_NAMES), h, h], "depth_offsets": [1, len(DEPTH_JOINT_NAMES), h, h]},
+        "decoding": {
+            "method": "soft-argmax",
+            "stride": net.stride,
+            "cell_centre": "cell (i, j) is crop pixel (stride j + (stride-1)/2, stride i + (stride-1)/2)",
+            "depth": "z = median person depth + depth_scale_m x sum(softmax x depth_offsets)",
+            "confidence": f"softmax mass within {CONFIDENCE_RADIUS} cells of the soft-argmax",
+            "code": "videomocap.depth_detection.decode_joints, backproject_joints",
+        },
+        "sha256": sha,
+        "training": {
+            "data": "synthetic Kinect v1-like depth (videomocap.synth: render.Renderer, "
+            "sensor.kinect_depth) of CMU mocap clips of subjects "
+            + " ".join(SPLITS["train"])
+            + " (validation: "
+            + " ".join(SPLITS["val"])
+            + "; held-out test subjects "
+            + " ".join(TEST_SUBJECTS)
+            + " never used)",
+            "data_licences": "CMU Graphics Lab Motion Capture Database (mocap.cs.cmu.edu): free for "
+            "research and commercial use, see ../shared/data/cmu/README; body mesh "
+            "assets: see ../shared/data/body/README (MakeHuman assets, CC0 / CC-BY as "
+            "listed there)",
+            "config": config,
+            "step": checkpoint.get("step"),
+            "val_at_selection": checkpoint.get("val"),
+            "commands": [
+                "scripts/train_depth_joints.py render --split val --shards 0:2",
+                "scripts/train_depth_joints.py render --split train --shards 0:40 (and 40:80 alongside)",
+                f"scripts/train_depth_joints.py train --data {config['data']} --minutes {config['minutes']}"
+                f" --run {config['run']}",
+                f"scripts/train_depth_joints.py export --run {args.run} --out {args.out}",
+            ],
+        },
+        "measured": figures,
+    }
+    write_text_atomic(out.with_suffix(".json"), json.dumps(sidecar, indent=1) + "\n")
+    print(json.dumps({"onnx": str(out), "sha256": sha, "bytes": out.stat().st_size}))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("render")
+    r.add_argument("--split", choices=tuple(SPLITS), required=True)
+    r.add_argument("--shards", required=True, help="a:b")
+    r.add_argument("--shard-size", type=int, default=250)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--out", default=str(REPO / "build" / "depthnet" / "data"))
+    t = sub.add_parser("train")
+    t.add_argument("--data", default=str(REPO / "build" / "depthnet" / "data"))
+    t.add_argument("--run", default=str(REPO / "build" / "depthnet" / "run"))
+    t.add_argument("--minutes", type=float, default=45.0)
+    t.add_argument("--batch", type=int, default=32)
+    t.add_argument("--lr", type=float, default=2e-3)
+    t.add_argument("--sigma", type=float, default=1.0, help="heatmap target sigma, cells")
+    t.add_argument("--z-weight", type=float, default=6.0)
+    t.add_argument("--hidden", type=int, default=64)
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--eval-every", type=int, default=500)
+    t.add_argument("--init", help="start from this checkpoint's weights")
+    t.add_argument("--seed", type=int, default=0)
+    e = sub.add_parser("export")
+    e.add_argument("--run", default=str(REPO / "build" / "depthnet" / "run"))
+    e.add_argument("--out", default=str(REPO / "models" / "depth_joints.onnx"))
+    e.add_argument("--figures", help="a bench_depth_joints.py JSON to record in the sidecar")
+    args = parser.parse_args(argv)
+    return {"render": cmd_render, "train": cmd_train, "export": cmd_export}[args.command](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
