@@ -1,24 +1,32 @@
 """Benchmark the depth capture path; prints one JSON object.
 
 - synthetic: Kinect-like depth renders (``videomocap.synth.clip.synthesize_clip``, fixed seeds,
-  cached under ``build/bench_depth``) of CMU val subjects 03, 17 and 29, 90 frames at 30 fps
-  each; mean joint error (mm, 17 METRIC_JOINTS, camera frame), % of joints within 10 cm and
-  acceleration error (mm/frame^2), with and without the prior, over the fitted frames;
+  cached under ``build/bench_depth``), 90 frames at 30 fps each: ``--split test`` (default) the
+  held-out CMU subjects 03, 17 and 29 (never tuned on), ``--split val`` subjects 07, 09 and 13
+  (for tuning); mean joint error (mm, 17 METRIC_JOINTS, camera frame), % of joints within 10 cm
+  and acceleration error (mm/frame^2), with and without the prior, over the fitted frames;
+- ``--joints-source``: what steers the fit: ``none`` (the surface alone), ``model`` (the learned
+  ``DepthJointDetector``, ``models/depth_joints.onnx``) or ``oracle`` (the render's true joints
+  with seeded 3D noise, drop-outs and left/right swaps: what the tracker does with good joints);
 - real: the Kinect v1 depth of ``real/depth`` (UTD-MHAD): fps, fraction of frames fitted and the
   spread of the frozen bone lengths across sequences of the same subject (mm);
-- speed: fitting fps of one synthetic clip at 320 x 240 and upsampled to 640 x 480.
+- speed: the per-frame path (segmentation + joints + fit), wall fps and CPU ms per frame, of
+  the synthetic clips at 320 x 240 (the captures above) and of one clip upsampled to 640 x 480.
 
-    .venv/bin/python scripts/bench_depth.py [--clips N] [--real N]
+    .venv/bin/python scripts/bench_depth.py [--split test|val] [--joints-source none|oracle|model]
+        [--clips N] [--real N] [--only synthetic|real] [--overlay DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +34,89 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("VIDEOMOCAP_DATA", REPO.parent / "shared" / "data"))
 CLIPS = [("03", "02", 18), ("17", "03", 10), ("17", "10", 10), ("29", "02", 10), ("29", "03", 10)]
+VAL_CLIPS = [("07", "05", 21), ("13", "29", 23), ("14", "24", 25), ("02", "05", 26)]
+
+# the oracle's joints: every ASF bone end a depth detector reports
+ORACLE_JOINTS = (
+    "root", "lhipjoint", "rhipjoint", "lfemur", "rfemur", "ltibia", "rtibia", "lfoot", "rfoot", "ltoes", "rtoes",
+    "lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head", "lclavicle", "rclavicle", "lhumerus",
+    "rhumerus", "lradius", "rradius", "lwrist", "rwrist", "lhand", "rhand",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class OracleDetection:
+    """What ``DepthJointDetector.detect`` returns: ``positions (J, 3)`` metres, camera frame, and
+    ``confidence (J,)``."""
+
+    positions: np.ndarray
+    confidence: np.ndarray
+
+
+class OracleJoints:
+    """A stand-in depth joint detector: the render's true ``joints_3d_camera`` of the frame
+    (found by its depth image) with seeded noise (``noise`` metres per axis), drop-outs
+    (confidence 0 with probability ``drop``) and, in a fraction ``swap`` of the frames, the
+    left and right of the legs, the arms or both exchanged (a detector's typical mistake)."""
+
+    name = "oracle"
+
+    def __init__(self, truth, depths, *, seed=0, noise=0.016, drop=0.1, swap=0.05):
+        self.joint_names = ORACLE_JOINTS
+        self.truth = np.asarray(truth, dtype=np.float64)  # (T, J, 3)
+        self._frame = {np.nan_to_num(d, nan=0.0).tobytes(): t for t, d in enumerate(depths)}
+        self.seed, self.noise, self.drop, self.swap = seed, noise, drop, swap
+        names = list(ORACLE_JOINTS)
+        self._legs = np.arange(len(names))
+        self._arms = np.arange(len(names))
+        for perm, parts in ((self._legs, ("hipjoint", "femur", "tibia", "foot", "toes")),
+                            (self._arms, ("clavicle", "humerus", "radius", "wrist", "hand"))):  # fmt: skip
+            for part in parts:
+                a, b = names.index("l" + part), names.index("r" + part)
+                perm[a], perm[b] = b, a
+
+    def detect(self, depth, mask, intrinsics):
+        t = self._frame[np.asarray(depth, dtype=np.float32).tobytes()]
+        rng = np.random.default_rng((self.seed, t))
+        positions = self.truth[t] + rng.normal(0.0, self.noise, self.truth[t].shape)
+        confidence = rng.uniform(0.6, 1.0, len(positions))
+        confidence[rng.random(len(positions)) < self.drop] = 0.0
+        # a detector sees nothing outside the image
+        z = np.maximum(self.truth[t][:, 2], 1e-3)
+        u = intrinsics.fx * self.truth[t][:, 0] / z + intrinsics.cx
+        v = intrinsics.fy * self.truth[t][:, 1] / z + intrinsics.cy
+        confidence[(u < 0) | (u > intrinsics.width - 1) | (v < 0) | (v > intrinsics.height - 1)] = 0.0
+        if rng.random() < self.swap:
+            kind = rng.integers(3)
+            perm = self._legs if kind == 0 else (self._arms if kind == 1 else self._legs[self._arms])
+            positions, confidence = positions[perm], confidence[perm]
+        return OracleDetection(positions, confidence)
+
+
+def truth_joints(folder: Path, names) -> np.ndarray:
+    """``(T, len(names), 3)`` metres: the render's true joints, camera frame."""
+    doc = json.loads((folder / "annotations.json").read_text())
+    return np.array([[a["joints_3d_camera"][name] for name in names] for a in doc["annotations"]])
+
+
+def make_detector(source: str, folder: Path | None = None, depths=None, truth=None):
+    """The joint detector for ``--joints-source`` (None for ``none``)."""
+    if source == "none":
+        return None
+    if source == "model":
+        from videomocap.depth_detection import DepthJointDetector
+
+        return DepthJointDetector()
+    if depths is None:
+        from videomocap.sources import open_source
+
+        with open_source(folder) as frames:
+            depths = [f.depth for f in frames]
+    if truth is None:
+        truth = truth_joints(folder, ORACLE_JOINTS)
+    return OracleJoints(
+        truth, depths, seed=int(hashlib.sha256(str(folder).encode()).hexdigest()[:8], 16) if folder else 0
+    )
 
 
 def render(sub: str, trial: str, seed: int) -> Path:
@@ -46,16 +137,23 @@ def render(sub: str, trial: str, seed: int) -> Path:
     return out
 
 
-def score(folder: Path, use_prior: bool) -> dict:
+def score(folder: Path, use_prior: bool, joints_source: str = "none", overlay: Path | None = None) -> dict:
     from videomocap.capture_depth import capture_depth
     from videomocap.metrics import METRIC_JOINTS, acceleration_error
     from videomocap.viewer.joints_json import read_joints_json
 
-    truth_doc = json.loads((folder / "annotations.json").read_text())
-    truth = np.array([[a["joints_3d_camera"][name] for name in METRIC_JOINTS] for a in truth_doc["annotations"]])
+    truth = truth_joints(folder, METRIC_JOINTS)
+    detector = make_detector(joints_source, folder)
     with tempfile.TemporaryDirectory() as tmp:
         summary = capture_depth(
-            folder, Path(tmp) / "t.amc", joints=Path(tmp) / "t.json", use_prior=use_prior, progress=False
+            folder,
+            Path(tmp) / "t.amc",
+            joints=Path(tmp) / "t.json",
+            use_prior=use_prior,
+            progress=False,
+            depth_model=False,
+            joint_detector=detector,
+            overlay=overlay,
         )
         track = read_joints_json(Path(tmp) / "t.json")
     index = [track.joint_names.index(name) for name in METRIC_JOINTS]
@@ -77,11 +175,15 @@ def score(folder: Path, use_prior: bool) -> dict:
         if ok.sum() > 3
         else None,
         "fps": summary["fps"],
+        "cpu_ms_per_frame": summary["cpu_ms_per_frame"],
+        "reinitialised": summary["reinitialised"],
     }
 
 
-def speed(folder: Path, scale: int) -> float:
-    """Fitting frames/s (segmentation + fit) at the clip's size times ``scale``."""
+def speed(folder: Path, scale: int, joints_source: str = "none") -> dict:
+    """The per-frame path (segmentation, joints, fit) on the clip at its size times ``scale``:
+    wall frames/s and CPU ms per frame over every frame but the first (its start is timed
+    apart), in one process, nothing else in the loop."""
     import cv2
 
     from videomocap.capture_depth import TEMPLATE_ASF
@@ -103,13 +205,32 @@ def speed(folder: Path, scale: int) -> float:
     )
     if scale != 1:
         frames = [cv2.resize(d, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST) for d in frames]
-    fitter = DepthFitter(load_asf(TEMPLATE_ASF))
+    detector = make_detector(joints_source, folder, frames)
+    names = tuple(detector.joint_names) if detector is not None else None
+    fitter = DepthFitter(load_asf(TEMPLATE_ASF), joint_names=names)
     segmenter = PersonSegmenter(intrinsics, floor_finder=fit_plane_ransac)
-    fitter.fit(segmenter.segment(frames[0]), intrinsics, frames[0])  # the first frame's search
-    start = time.perf_counter()
+
+    def step(depth):
+        seg = segmenter.segment(depth)
+        joints = None
+        if detector is not None and seg.found:
+            joints = detector.detect(np.nan_to_num(depth, nan=0.0), seg.mask, intrinsics)
+        fitter.fit(seg, intrinsics, depth, joints)
+
+    first = time.process_time()
+    step(frames[0])
+    first = time.process_time() - first
+    wall, cpu = time.perf_counter(), time.process_time()
     for depth in frames[1:]:
-        fitter.fit(segmenter.segment(depth), intrinsics, depth)
-    return (len(frames) - 1) / (time.perf_counter() - start)
+        step(depth)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    n = len(frames) - 1
+    return {
+        "size": f"{intrinsics.width}x{intrinsics.height}",
+        "fps_wall": round(n / wall, 2),
+        "cpu_ms_per_frame": round(1e3 * cpu / n, 2),
+        "first_frame_cpu_ms": round(1e3 * first, 1),
+    }
 
 
 # Kinect SDK joint -> ASF bone end (person-centric sides in both); spine, hands and feet differ
@@ -133,7 +254,7 @@ SDK_TO_ASF = {
 }
 
 
-def real(limit: int) -> dict:
+def real(limit: int, joints_source: str = "none", overlay: Path | None = None) -> dict:
     """The UTD-MHAD Kinect v1 sequences: fps, fraction fitted, length spread per subject, and the
     distance to the Kinect SDK's own skeleton (an estimate, not ground truth: a different joint
     definition and its own errors) on the joints both define."""
@@ -144,7 +265,16 @@ def real(limit: int) -> dict:
     per, lengths, sdk_errors = [], {}, []
     with tempfile.TemporaryDirectory() as tmp:
         for folder in folders:
-            summary = capture_depth(folder, Path(tmp) / "t.amc", joints=Path(tmp) / "t.json", progress=False)
+            summary = capture_depth(
+                folder,
+                Path(tmp) / "t.amc",
+                joints=Path(tmp) / "t.json",
+                progress=False,
+                depth_model=False,
+                # no true joints on real data: the oracle is synthetic only
+                joint_detector=make_detector(joints_source) if joints_source == "model" else None,
+                overlay=overlay / f"{folder.name}.mp4" if overlay else None,
+            )
             track = read_joints_json(Path(tmp) / "t.json")
             doc = json.loads((folder / "skeleton.json").read_text())
             names = doc["joint_names"]
@@ -187,34 +317,58 @@ def real(limit: int) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--clips", type=int, default=len(CLIPS))
+    parser.add_argument("--split", choices=("test", "val"), default="test")
+    parser.add_argument("--joints-source", choices=("none", "oracle", "model"), default="none")
+    parser.add_argument("--clips", type=int, default=None, help="first N clips of the split")
     parser.add_argument("--real", type=int, default=12, help="real sequences to run")
     parser.add_argument("--only", choices=("real", "synthetic"), help="run one part only")
+    parser.add_argument("--no-prior-only", action="store_true", help="skip the runs with the prior")
+    parser.add_argument("--overlay", type=Path, help="write each capture's overlay mp4 into this folder")
     args = parser.parse_args()
     if not DATA.exists():
         print(json.dumps({"error": f"no data at {DATA}"}))
         return 1
-    result: dict = {"machine": os.uname().nodename, "load": os.getloadavg()[0], "synthetic": {}}
+    result: dict = {
+        "machine": os.uname().nodename,
+        "load": os.getloadavg()[0],
+        "split": args.split,
+        "joints_source": args.joints_source,
+        "synthetic": {},
+    }
+    if args.overlay:
+        args.overlay.mkdir(parents=True, exist_ok=True)
     if args.only == "real":
-        result["real"] = real(args.real)
+        result["real"] = real(args.real, args.joints_source, args.overlay)
+        result["load_end"] = os.getloadavg()[0]
         print(json.dumps(result, indent=1))
         return 0
-    folders = [render(*clip) for clip in CLIPS[: args.clips]]
-    for use_prior in (False, True):
+    clips = CLIPS if args.split == "test" else VAL_CLIPS
+    folders = [render(*clip) for clip in clips[: args.clips]]
+    for use_prior in (False,) if args.no_prior_only else (False, True):
         key = "with_prior" if use_prior else "no_prior"
-        clips = {folder.name: score(folder, use_prior) for folder in folders}
-        fitted = [c for c in clips.values() if c["mean_mm"] is not None]
+        per_clip = {}
+        for folder in folders:
+            overlay = args.overlay / f"{folder.name}_{key}.mp4" if args.overlay else None
+            per_clip[folder.name] = score(folder, use_prior, args.joints_source, overlay)
+        fitted = [c for c in per_clip.values() if c["mean_mm"] is not None]
         weights = np.array([c["fitted"] for c in fitted], float)
+        frames = np.array([c["frames"] for c in per_clip.values()], float)
         result["synthetic"][key] = {
-            "clips": clips,
+            "clips": per_clip,
             "mean_mm": float(np.average([c["mean_mm"] for c in fitted], weights=weights)),
             "within_10cm": float(np.average([c["within_10cm"] for c in fitted], weights=weights)),
             "accel_mm": float(np.mean([c["accel_mm"] for c in fitted if c["accel_mm"] is not None])),
-            "fraction_fitted": float(weights.sum() / sum(c["frames"] for c in clips.values())),
+            "fraction_fitted": float(weights.sum() / frames.sum()),
+            # the capture loop (segmentation, joints, fit; not decoding, not the prior), all frames
+            "cpu_ms_per_frame": float(np.average([c["cpu_ms_per_frame"] for c in per_clip.values()], weights=frames)),
         }
-    result["speed_fps"] = {"320x240": round(speed(folders[0], 1), 2), "640x480": round(speed(folders[0], 2), 2)}
+    result["speed"] = {
+        "320x240": speed(folders[0], 1, args.joints_source),
+        "640x480": speed(folders[0], 2, args.joints_source),
+    }
     if args.only != "synthetic":
-        result["real"] = real(args.real)
+        result["real"] = real(args.real, args.joints_source, args.overlay)
+    result["load_end"] = os.getloadavg()[0]
     print(json.dumps(result, indent=1))
     return 0
 

@@ -146,3 +146,67 @@ def test_fitter_recovers_a_known_pose(scene):
     # about 0.17 m): far from the 50 mm target, but a broken data term or frame gives > 0.4 m.
     assert errors.mean() < 0.25, f"mean joint error {errors.mean():.3f} m"
     assert np.median(errors[:, METRIC_JOINTS.index("root")]) < 0.12
+
+
+class _Joints:
+    """What a depth joint detector returns: ``positions (K, 3)`` camera frame, ``confidence (K,)``."""
+
+    def __init__(self, positions, confidence):
+        self.positions, self.confidence = positions, confidence
+
+
+def _track_with_joints(scene, observe):
+    """Fit the scene's frames with observed joints ``observe(t, truth (J, 3)) -> _Joints``; the
+    per-frame mean METRIC_JOINTS errors (metres) and the fitter."""
+    skeleton = scene["skeleton"]
+    segmenter = PersonSegmenter(scene["intrinsics"], floor_finder=fit_plane_ransac)
+    fitter = DepthFitter(skeleton, body=scene["body"], joint_names=skeleton.names)
+    index = [skeleton.index(name) for name in METRIC_JOINTS]
+    errors = []
+    for t, ((depth, _), truth) in enumerate(zip(scene["frames"], scene["joints"], strict=True)):
+        seg = segmenter.segment(depth)
+        result = fitter.fit(seg, scene["intrinsics"], depth, observe(t, truth))
+        assert result.fitted
+        T = seg.world_from_camera
+        joints = (forward_kinematics(fitter.skeleton, result.dofs) - T[:, 3]) @ T[:, :3]
+        errors.append(np.linalg.norm(joints[index] - truth[index], axis=1).mean())
+    return np.asarray(errors), fitter
+
+
+def test_observed_joints_start_and_steer_the_fit(scene):
+    rng = np.random.default_rng(5)
+
+    def noisy(t, truth):  # 25 mm mean 3D noise, a tenth of the joints missing
+        confidence = np.where(rng.random(len(truth)) < 0.1, 0.0, 0.9)
+        return _Joints(truth + rng.normal(0, 0.016, truth.shape), confidence)
+
+    errors, fitter = _track_with_joints(scene, noisy)
+    # without joints this walk gives ~0.17 m (test above); the joints' own noise is ~25 mm
+    assert errors.mean() < 0.06, errors
+    assert fitter.state.reinitialised == 0
+
+
+def test_a_swapped_frame_does_not_flip_the_track(scene):
+    skeleton = scene["skeleton"]
+    names = skeleton.names
+    legs = np.arange(len(names))
+    for part in ("hipjoint", "femur", "tibia", "foot", "toes"):
+        a, b = names.index("l" + part), names.index("r" + part)
+        legs[a], legs[b] = b, a
+
+    def swapped_once(t, truth):  # the detector exchanges the legs on frame 5 only
+        return _Joints(truth[legs] if t == 5 else truth, np.full(len(truth), 0.9))
+
+    errors, fitter = _track_with_joints(scene, swapped_once)
+    assert errors[5] < 0.08 and errors.max() < 0.08, errors
+    assert fitter.state.reinitialised == 0
+
+
+def test_joints_need_joint_names(scene):
+    fitter = DepthFitter(scene["skeleton"], body=scene["body"])
+    segmenter = PersonSegmenter(scene["intrinsics"], floor_finder=fit_plane_ransac)
+    depth = scene["frames"][0][0]
+    with pytest.raises(ValueError, match="joint_names"):
+        fitter.fit(segmenter.segment(depth), scene["intrinsics"], depth, _Joints(np.zeros((3, 3)), np.ones(3)))
+    with pytest.raises(ValueError, match="not bones"):
+        DepthFitter(scene["skeleton"], body=scene["body"], joint_names=("root", "elbow"))

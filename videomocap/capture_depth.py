@@ -26,6 +26,7 @@ from videomocap.atomic import atomic_path
 from videomocap.skeleton import Skeleton, amc_bone_order, forward_kinematics, load_asf, save_asf
 
 TEMPLATE_ASF = Path(__file__).resolve().parent / "data" / "07.asf.gz"
+DEPTH_MODEL = Path(__file__).resolve().parents[1] / "models" / "depth_joints.onnx"  # the shipped detector
 
 _LEFT = (70, 160, 255)
 _RIGHT = (255, 110, 70)
@@ -144,6 +145,8 @@ def capture_depth(
     template: str | os.PathLike | None = None,
     max_frames: int | None = None,
     settings=None,
+    depth_model: bool | str | os.PathLike = True,
+    joint_detector=None,
     **source_options,
 ) -> dict:
     """Capture the person in depth source ``spec`` into ``output_amc`` (and its ASF).
@@ -154,6 +157,10 @@ def capture_depth(
     ``live``: fixed-lag, causal, and the AMC streams as frames come); ``template``: the ASF
     whose topology and limits are kept (default: the bundled CMU subject 07); ``max_frames``:
     stop after this many frames; ``settings``: ``fitting.depth.DepthFitSettings``;
+    ``depth_model``: the learned depth joint detector (``depth_detection.DepthJointDetector``)
+    starts and steers the fit: True uses ``models/depth_joints.onnx`` when it exists, a path
+    names another model, False fits the surface alone; ``joint_detector``: any object with
+    ``joint_names`` and ``detect(depth, mask, intrinsics)`` used instead (a benchmark's oracle);
     ``source_options`` go to ``open_source``. Ctrl-C stops and writes what was fitted.
 
     Returns a summary dict: frames, fitted, fraction_fitted, seconds, fps, outputs, bone
@@ -176,8 +183,10 @@ def capture_depth(
         if not source.has_depth:
             raise SourceError(f"{source.name}: no depth stream (capture_depth needs a depth source)")
         fps = float(source.fps or 30.0)
-        fitter = DepthFitter(base, settings=settings)
-        frames = _run(source, fitter, PersonSegmenter, fit_plane_ransac, overlay, progress, max_frames, tqdm)
+        detector = joint_detector if joint_detector is not None else _depth_detector(depth_model)
+        names = tuple(detector.joint_names) if detector is not None else None
+        fitter = DepthFitter(base, settings=settings, joint_names=names)
+        frames = _run(source, fitter, PersonSegmenter, fit_plane_ransac, overlay, progress, max_frames, tqdm, detector)
     finally:
         source.close()
     records, interrupted, intrinsics = frames["records"], frames["interrupted"], frames["intrinsics"]
@@ -235,6 +244,10 @@ def capture_depth(
             "amc_frames": max(0, n - first),
             "seconds": round(seconds, 3),
             "fps": round(n / frames["fit_seconds"], 2) if frames["fit_seconds"] else None,
+            "cpu_ms_per_frame": round(1e3 * frames["fit_cpu_seconds"] / n, 2) if n else None,
+            "detect_ms_per_frame": round(1e3 * frames["detect_seconds"] / n, 2) if n and detector else None,
+            "joint_detector": getattr(detector, "name", type(detector).__name__) if detector is not None else None,
+            "reinitialised": int(fitter.state.reinitialised),
             "amc": str(output_amc),
             "asf": str(asf_path),
             "joints": str(joints) if joints else None,
@@ -248,9 +261,28 @@ def capture_depth(
     )
 
 
-def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_frames, tqdm) -> dict:
+def _depth_detector(depth_model):
+    """The learned depth joint detector ``depth_model`` asks for (see ``capture_depth``), or None."""
+    if depth_model is False or depth_model is None:
+        return None
+    path = DEPTH_MODEL if depth_model is True else Path(depth_model)
+    if depth_model is True and not path.exists():
+        return None
+    from videomocap.depth_detection import DepthJointDetector
+
+    return DepthJointDetector(path)
+
+
+def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_frames, tqdm, detector=None) -> dict:
     """The per-frame loop; with an overlay it runs inside the mp4 encoder's image iterator."""
-    out = {"records": [], "interrupted": False, "intrinsics": source.intrinsics, "fit_seconds": 0.0}
+    out = {
+        "records": [],
+        "interrupted": False,
+        "intrinsics": source.intrinsics,
+        "fit_seconds": 0.0,
+        "fit_cpu_seconds": 0.0,
+        "detect_seconds": 0.0,
+    }
     state = {"segmenter": None}
 
     def frames():
@@ -270,10 +302,17 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
                 out["intrinsics"] = intrinsics
                 if state["segmenter"] is None:
                     state["segmenter"] = segmenter_class(intrinsics, floor_finder=floor_finder)
-                tick = time.perf_counter()
+                tick, cpu = time.perf_counter(), time.process_time()
                 seg = state["segmenter"].segment(frame.depth)
-                result = fitter.fit(seg, intrinsics, frame.depth)
+                joints = None
+                if detector is not None and seg.found:
+                    before = time.process_time()
+                    # the detector's convention: 0 = no reading
+                    joints = detector.detect(np.nan_to_num(frame.depth, nan=0.0), seg.mask, intrinsics)
+                    out["detect_seconds"] += time.process_time() - before
+                result = fitter.fit(seg, intrinsics, frame.depth, joints)
                 out["fit_seconds"] += time.perf_counter() - tick
+                out["fit_cpu_seconds"] += time.process_time() - cpu
                 out["records"].append(
                     {
                         "index": frame.index,

@@ -65,6 +65,16 @@ FITTED_BONES = (
     "rfoot",
 )
 
+# Observed joints the joint term uses: the ends of the fitted bones (and of the hip bones, rigid
+# on the root); wrists, hands and toes move with dofs the fitter leaves at zero.
+JOINT_TERM_BONES = FITTED_BONES + ("lhipjoint", "rhipjoint")
+
+# Left/right pairs of the joint term's bones, per limb group (a detector's swaps come per limb).
+SWAP_GROUPS = (
+    ("hipjoint", "femur", "tibia", "foot"),
+    ("clavicle", "humerus", "radius"),
+)
+
 # Bone-length groups (left and right share a scale); bones not listed follow the group named.
 LENGTH_GROUPS: dict[str, tuple[str, ...]] = {
     "spine": ("lowerback", "upperback", "thorax"),
@@ -371,6 +381,18 @@ class DepthFitSettings:
     max_rms: float = 0.07
     hypotheses: int = 3
     hypothesis_frames: int = 8
+    # observed 3D joints (a depth joint detector): weight, scale and Huber knee of their term,
+    # the lowest confidence used, how many confident ones a start by IK needs, and when the
+    # track is re-initialised from them (median disagreement, for that many frames in a row)
+    joint_weight: float = 100.0
+    joint_std: float = 0.03
+    joint_huber: float = 0.06
+    joint_min_confidence: float = 0.3
+    joint_init_min: int = 8
+    joint_init_iterations: int = 8
+    joint_reinit_distance: float = 0.15
+    joint_reinit_worst: float = 0.3
+    joint_reinit_frames: int = 3
 
 
 @dataclass(frozen=True)
@@ -404,6 +426,8 @@ class _State:
     failures: int = 0
     frame: int = 0
     score: float = 0.0
+    disagreement: int = 0  # frames in a row the track and the observed joints disagree
+    reinitialised: int = 0  # starts again from the observed joints
     trail: list = None  # FitResults of this hypothesis while hypotheses compete
 
 
@@ -434,6 +458,7 @@ class DepthFitter:
         settings: DepthFitSettings | None = None,
         pose_term: PoseTerm | None = None,
         lengths: np.ndarray | None = None,
+        joint_names: tuple[str, ...] | None = None,
     ):
         self.template = template
         self.settings = settings or DepthFitSettings()
@@ -463,6 +488,7 @@ class DepthFitter:
         self._translation_axes = np.array(
             ["xyz".index(s.channels[c][1][1]) for c in self.active if s.channels[c][1][0] == "t"]
         )
+        self._set_joint_names(joint_names)
         self.state = _State()
         self._hypotheses: list[_State] | None = None
         self._hypothesis_frames = 0
@@ -481,6 +507,34 @@ class DepthFitter:
                 for j in (s.channels[c][0] for c in self.active)
             ]
         )
+
+    def _set_joint_names(self, joint_names: tuple[str, ...] | None) -> None:
+        """Which of the observed joints (named by ASF bone) the joint term uses, their skeleton
+        indices, and per swap group the permutation that exchanges their left and right."""
+        s = self.template
+        self.joint_names = None if joint_names is None else tuple(joint_names)
+        if joint_names is None:
+            self._joint_use = np.zeros(0, dtype=int)
+            self._joint_bones = np.zeros(0, dtype=int)
+            self._joint_swaps = []
+            return
+        unknown = [name for name in joint_names if name not in s.names]
+        if unknown:
+            raise ValueError(f"joint_names: {unknown} are not bones of the template skeleton")
+        use = [k for k, name in enumerate(joint_names) if name in JOINT_TERM_BONES]
+        self._joint_use = np.array(use, dtype=int)
+        self._joint_bones = np.array([s.index(joint_names[k]) for k in use], dtype=int)
+        position = {joint_names[k]: n for n, k in enumerate(use)}
+        self._joint_swaps = []
+        for group in SWAP_GROUPS:
+            pairs = [
+                (position["l" + b], position["r" + b]) for b in group if "l" + b in position and "r" + b in position
+            ]
+            if pairs:
+                perm = np.arange(len(use))
+                for a, b in pairs:
+                    perm[a], perm[b] = b, a
+                self._joint_swaps.append(perm)
 
     # -------------------------------------------------------------- lengths
 
@@ -573,6 +627,9 @@ class DepthFitter:
         positions, rotations, axes, pivots, ends = self._capsule_ends(dofs, lengths, girth)
         radii = self.capsules.radii * girth
         rows, jacs = [], []
+        if ctx.get("ik_only"):  # a start by inverse kinematics: the joints and regularisers alone
+            self._joint_rows(ctx, with_jacobian, positions, rotations, axes, pivots, lengths, calibrate, rows, jacs)
+            return self._regularisers(x, ctx, with_jacobian, dofs, calibrate, rows, jacs)
 
         if self.settings.model == "surface":
             return self._surface_residuals(
@@ -679,6 +736,7 @@ class DepthFitter:
                 s = np.sqrt(st.data_weight / n_samples) / st.free_space_std
                 jacs.append(dcam[n_sil:, :, 2] * s)
 
+        self._joint_rows(ctx, with_jacobian, positions, rotations, axes, pivots, lengths, calibrate, rows, jacs)
         return self._regularisers(x, ctx, with_jacobian, dofs, calibrate, rows, jacs)
 
     def _surface_residuals(
@@ -786,7 +844,38 @@ class DepthFitter:
                 jacs.append(np.concatenate([jx, jy]) * (s_sil * hw)[:, None])
             if len(sel_free):
                 jacs.append(dcam[k:, :, 2] * (s_free * fw)[:, None])
+        self._joint_rows(ctx, with_jacobian, positions, rotations, axes, pivots, lengths, calibrate, rows, jacs)
         return self._regularisers(x, ctx, with_jacobian, dofs, calibrate, rows, jacs)
+
+    def _joint_rows(self, ctx, with_jacobian, positions, rotations, axes, pivots, lengths, calibrate, rows, jacs):
+        """The observed-joint term: per confident observed joint, the model's bone end minus the
+        observation (world frame), scaled by ``sqrt(confidence)`` and Huber-weighted; the weight
+        of one joint is fixed (a frame with fewer joints weighs less)."""
+        joints = ctx.get("joints")
+        if joints is None:
+            return
+        st = self.settings
+        bones, target, confidence = joints[:3]
+        diff = positions[bones] - target
+        dist = np.linalg.norm(diff, axis=1)
+        huber = np.where(dist < st.joint_huber, 1.0, st.joint_huber / np.maximum(dist, 1e-9))
+        scale = np.sqrt(huber * confidence * st.joint_weight / len(self._joint_bones)) / st.joint_std
+        rows.append((diff * scale[:, None]).ravel())
+        if with_jacobian:
+            K = len(bones)
+            dq = self._point_jacobian(
+                positions[bones],
+                bones,
+                np.ones(K),
+                np.zeros((K, 3)),
+                positions,
+                rotations,
+                axes,
+                pivots,
+                lengths,
+                calibrate,
+            )
+            jacs.append((np.swapaxes(dq, 1, 2) * scale[:, None, None]).reshape(-1, dq.shape[1]))
 
     def _regularisers(self, x, ctx, with_jacobian, dofs, calibrate, rows, jacs):
         st = self.settings
@@ -912,14 +1001,24 @@ class DepthFitter:
         heading = np.arctan2(to_camera[0], to_camera[2])
         return dofs, heading
 
-    def fit(self, seg: Segmentation, intrinsics, depth: np.ndarray) -> FitResult:
+    def fit(self, seg: Segmentation, intrinsics, depth: np.ndarray, joints=None) -> FitResult:
         """Fit the frame whose person is ``seg`` (from ``PersonSegmenter.segment``) in ``depth
         (H, W)`` metres, seen with ``intrinsics``; returns the frame's ``FitResult``.
 
-        A new track starts from ``init_headings`` headings; the ``hypotheses`` best are tracked
-        side by side for ``hypothesis_frames`` frames and the one with the lowest summed cost is
-        kept (front/back and left/right confusions show over a few frames, not in one).
+        ``joints``: the frame's observed joints (``depth_detection.DepthJoints``: ``positions
+        (K, 3)`` metres, camera frame, ``confidence (K,)``, in the order of the fitter's
+        ``joint_names``) or None. With enough confident joints a new (or lost) track starts by
+        inverse kinematics to them; while tracking they are a robust term beside the surface
+        terms, a limb whose left and right the detector swapped against the track is swapped
+        back for the frame, and a track that disagrees with the detector for
+        ``joint_reinit_frames`` frames in a row is started again from the detector.
+
+        Without joints a new track starts from ``init_headings`` headings; the ``hypotheses`` best
+        are tracked side by side for ``hypothesis_frames`` frames and the one with the lowest
+        summed cost is kept (front/back and left/right confusions show over a few frames).
         """
+        if joints is not None and self.joint_names is None:
+            raise ValueError("fit(joints=...) needs a DepthFitter built with joint_names")
         settings = self.settings
         s = self.template
         if not seg.found or len(seg.points) < 100:
@@ -935,11 +1034,22 @@ class DepthFitter:
             return missed
         ctx = self._context(seg, intrinsics, depth)
         ctx["floor"] = seg.floor is not None
+        observed = self._observed_joints(joints, seg.world_from_camera)
         st = self.state
         if st.scales is None:
             height = self._stature(ctx) if seg.floor is not None else None
             ratio = float(np.clip(height / self.capsules.stature, 0.85, 1.2)) if height else 1.0
             st.scales = np.full(len(self.group_names), ratio)
+        can_start = observed is not None and len(observed[0]) >= settings.joint_init_min
+        if can_start and (st.dofs is None or self._hypotheses):
+            # the detector says which way the person faces: no heading search, no hypotheses
+            if self._hypotheses:
+                self._hypotheses = None
+            self._prepare(ctx)
+            ctx["joints"] = observed
+            x, cost, rms = self._initialise_from_joints(ctx)
+            st.disagreement = 0
+            return self._update(ctx, x, rms)
         if st.dofs is None:
             self._prepare(ctx)
             candidates = self._initialise(ctx)[: max(1, settings.hypotheses)]
@@ -979,8 +1089,125 @@ class DepthFitter:
                 return FitResult(np.zeros(s.n_dofs), np.inf, np.inf, int(len(ctx["points"])), False)
             return results[best]
         self._prepare(ctx)
+        if observed is None:
+            x, cost, rms = self._track(ctx)
+            return self._update(ctx, x, rms)
+        ctx["joints"], swapped = self._match_sides(observed, ctx)
         x, cost, rms = self._track(ctx)
+        median, worst = self._joint_disagreement(x, ctx)
+        disagree = swapped or median > settings.joint_reinit_distance or worst > settings.joint_reinit_worst
+        st.disagreement = st.disagreement + 1 if disagree else 0
+        if can_start and st.disagreement >= settings.joint_reinit_frames:
+            ctx["joints"] = observed  # the detector's own labels
+            x, cost, rms = self._initialise_from_joints(ctx)
+            st.disagreement = 0
+            st.reinitialised += 1
+            st.dofs = None  # a new start: no velocity across it
         return self._update(ctx, x, rms)
+
+    # -------------------------------------------------------------- observed joints
+
+    def _observed_joints(self, joints, world_from_camera):
+        """``(bones (K,), world positions (K, 3), confidence (K,), slot (K,))`` of the usable
+        confident joints of ``joints`` (None when there are none), ``slot`` their position in
+        the joint term's list."""
+        if joints is None or not len(self._joint_use):
+            return None
+        positions = np.asarray(joints.positions, dtype=np.float64)
+        confidence = np.asarray(joints.confidence, dtype=np.float64)
+        if positions.shape != (len(self.joint_names), 3) or confidence.shape != (len(self.joint_names),):
+            raise ValueError(
+                f"joints: positions {positions.shape} and confidence {confidence.shape} do not match the "
+                f"{len(self.joint_names)} joint_names"
+            )
+        positions, confidence = positions[self._joint_use], confidence[self._joint_use]
+        good = np.isfinite(positions).all(axis=1) & (confidence >= self.settings.joint_min_confidence)
+        if not good.any():
+            return None
+        T = world_from_camera
+        world = positions @ T[:, :3].T + T[:, 3]
+        slot = np.flatnonzero(good)
+        return self._joint_bones[slot], world[slot], np.clip(confidence[slot], 0.0, 1.0), slot
+
+    def _model_joints(self, x, ctx) -> np.ndarray:
+        dofs = ctx["base"].copy()
+        dofs[self.active] = x[: len(self.active)]
+        lengths = self.lengths(x[len(self.active) : -1]) if ctx["calibrate"] else ctx["lengths"]
+        return self.kinematics.pose(dofs, lengths)[0]
+
+    def _match_sides(self, observed, ctx):
+        """The observation with each limb group's left and right exchanged where the exchanged
+        labels agree clearly better with the track's prediction (a detector's side swap);
+        returns it and whether any group was exchanged."""
+        bones, world, confidence, slot = observed
+        if not self._joint_swaps:
+            return observed[:3], False
+        predicted = self._model_joints(np.r_[ctx["prediction_x"], ctx["extra"]], ctx)
+        full = np.full((len(self._joint_bones), 3), np.nan)
+        full[slot] = world
+        conf = np.zeros(len(self._joint_bones))
+        conf[slot] = confidence
+        model = predicted[self._joint_bones]
+        swapped = False
+        for perm in self._joint_swaps:
+            group = np.flatnonzero(perm != np.arange(len(perm)))
+            both = group[np.isfinite(full[group, 0]) & np.isfinite(full[perm[group], 0])]
+            if len(both) < 2:
+                continue
+            cap = 0.5
+            as_is = np.minimum(np.linalg.norm(full[both] - model[both], axis=1), cap).sum()
+            exchanged = np.minimum(np.linalg.norm(full[perm[both]] - model[both], axis=1), cap).sum()
+            if exchanged < 0.5 * as_is and as_is > 0.1 * len(both):
+                full[both], conf[both] = full[perm[both]], conf[perm[both]]
+                swapped = True
+        keep = np.isfinite(full[:, 0])
+        return (self._joint_bones[keep], full[keep], conf[keep]), swapped
+
+    def _joint_disagreement(self, x, ctx) -> tuple[float, float]:
+        """Median and largest distance (metres) between the fitted bone ends and the confident
+        observed joints (confidence at least 0.5: a doubtful joint alone starts nothing)."""
+        bones, world, confidence = ctx["joints"][:3]
+        distance = np.linalg.norm(self._model_joints(x, ctx)[bones] - world, axis=1)
+        sure = distance[confidence >= 0.5]
+        return float(np.median(distance)), float(sure.max()) if len(sure) else 0.0
+
+    def _initialise_from_joints(self, ctx):
+        """A start by inverse kinematics to the observed joints: the relaxed stance turned to
+        the hips' (else the shoulders') heading and moved onto the observed root, solved on the
+        joints alone (torso first), then with every term. Returns ``(x, cost, rms)``."""
+        settings = self.settings
+        s = self.template
+        bones, world = ctx["joints"][:2]
+        at = {int(b): w for b, w in zip(bones, world, strict=True)}
+        base = self._a_pose()
+        rest = s.rest_positions()
+        root = at.get(0)
+        if root is None:
+            hips = [at[s.index(n)] for n in ("lhipjoint", "rhipjoint") if s.index(n) in at]
+            root = np.mean(hips, axis=0) if hips else np.median(ctx["points"], axis=0)
+        heading = None
+        for left, right in (("lhipjoint", "rhipjoint"), ("lfemur", "rfemur"), ("lclavicle", "rclavicle")):
+            a, b = s.index(left), s.index(right)
+            if a in at and b in at:
+                seen, model = at[a] - at[b], rest[a] - rest[b]
+                heading = np.arctan2(seen[0], seen[2]) - np.arctan2(model[0], model[2])
+                break
+        if heading is None:
+            heading = self._initial_dofs(ctx, 1.0)[1]
+        for axis, name in enumerate(("tx", "ty", "tz")):
+            base[s.channels.index((0, name))] = root[axis] - s.root_position[axis]
+        base[s.channels.index((0, "ry"))] = heading
+        ctx["base"] = base
+        ctx["prediction"] = None
+        x = np.r_[base[self.active], ctx["extra"]]
+        ctx["ik_only"] = True
+        if settings.coarse_iterations:
+            x, _ = self._solve(x, ctx, settings.coarse_iterations, free=self._coarse_free(len(x)))
+        x, _ = self._solve(x, ctx, settings.joint_init_iterations)
+        ctx["ik_only"] = False
+        x, cost = self._solve(x, ctx, settings.init_iterations)
+        self.state.velocity = np.zeros(len(self.active))
+        return x, cost, ctx["last_rms"]
 
     def pop_settled(self) -> list[FitResult] | None:
         """Once competing start hypotheses are decided: the winner's results for the frames
@@ -996,6 +1223,9 @@ class DepthFitter:
         ctx["girth"] = self._girth()
         ctx["lengths"] = self.lengths()
         ctx["extra"] = np.r_[st.scales, st.girth] if ctx["calibrate"] else np.zeros(0)
+        if st.dofs is not None:
+            ctx["base"] = st.dofs.copy()
+            ctx["prediction_x"] = st.dofs[self.active] + 0.5 * st.velocity
 
     def _initialise(self, ctx) -> list:
         """Solutions from every start heading, best first: ``[(x, biased cost, rms)]``."""
@@ -1026,7 +1256,7 @@ class DepthFitter:
     def _track(self, ctx):
         st = self.state
         ctx["base"] = st.dofs.copy()
-        prediction = st.dofs[self.active] + 0.5 * st.velocity
+        prediction = ctx["prediction_x"]
         ctx["prediction"] = prediction
         ctx["temporal_scale"] = 1.0
         x, cost = self._solve(np.r_[prediction, ctx["extra"]], ctx, self.settings.iterations)
