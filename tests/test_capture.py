@@ -19,6 +19,7 @@ from independent import fk_spec, parse_amc_amcparser_style, parse_asf_amcparser_
 from videomocap.body import KEYPOINT_NAMES
 from videomocap.capture import capture, is_depth_input, read_keypoints, resolve_intrinsics, write_keypoints
 from videomocap.cli import main
+from videomocap.fitting.monocular import LIVE_SETTINGS
 from videomocap.skeleton import forward_kinematics, load_amc, load_asf
 from videomocap.viewer.joints_json import read_joints_json
 
@@ -111,10 +112,16 @@ def test_live_capture_streams_every_frame(tmp_path):
     require_data("body")
     summary = capture(SAMPLE, tmp_path / "live.amc", keypoints_in=KEYPOINTS, live=True, max_frames=FRAMES,
                       joints=tmp_path / "live.json", progress=False)
-    assert summary.live and summary.frames == FRAMES and summary.fitted == FRAMES
+    # live, the heading search is spread over the first frames (one hypothesis a frame): those
+    # are reported not fitted and hold the first fitted pose in the AMC; every frame after is fitted
+    sweep = -(-LIVE_SETTINGS.search_headings // LIVE_SETTINGS.search_per_frame)
+    assert summary.live and summary.frames == FRAMES and summary.fitted == FRAMES - (sweep - 1)
+    assert len(summary.frame_seconds) == FRAMES and summary.loop_cpu_seconds > 0
     skeleton = load_asf(tmp_path / "live.asf")
     motion = load_amc(tmp_path / "live.amc", skeleton, fps=30.0)
     assert motion.n_frames == FRAMES
+    assert np.all(motion.dofs[: sweep - 1] == motion.dofs[sweep - 1])
+    assert np.abs(motion.dofs[sweep:] - motion.dofs[sweep - 1]).max() > 0.01  # and then it moves
     assert len(parse_amc_amcparser_style(tmp_path / "live.amc")) == FRAMES
     assert len(read_joints_json(tmp_path / "live.json").positions) == FRAMES
 

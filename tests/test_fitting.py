@@ -230,3 +230,56 @@ def test_contacts_and_anchors():
     assert contacts.foot_skating(positions, 30.0, (1,)) == pytest.approx(1.0 * 30.0 / 19.0)
     positions[:, 1, 1] = np.r_[np.zeros(10), np.full(10, 0.3)]  # lifted while moving: no skating
     assert contacts.foot_skating(positions, 30.0, (1,)) == pytest.approx(0.0)
+
+
+def test_foot_lock_holds_a_sliding_standing_foot_still():
+    T = 30
+    floor = (np.array([0.0, 1.0, 0.0]), 0.0)
+    points = np.zeros((T, 2, 3))
+    points[:, :, 1] = 0.01
+    points[:, 0, 0] = np.linspace(0.0, 0.09, T)  # foot 0 stands and slides 9 cm (3 mm a frame)
+    points[:, 1, 2] = 0.3
+    standing = np.zeros((T, 2), dtype=bool)
+    standing[:20, 0] = True  # foot 0 stands for 20 frames, foot 1 never
+    shift = contacts.foot_lock_offsets(points, standing, floor)
+    held = points[:, 0] + shift
+    np.testing.assert_allclose(held[:20] - held[0], 0.0, atol=1e-12)  # no slide while standing
+    assert np.abs(held[:20, 0] - np.median(points[:20, 0, 0])).max() < 1e-12  # at the run's median
+    np.testing.assert_allclose(shift[:, 1], 0.0)  # horizontal only: no sinking or lifting
+    np.testing.assert_allclose(shift[20:] - shift[19], 0.0)  # held after the last contact (no jump)
+    assert np.abs(shift).max() < 0.05  # local: half the slide at most, not the path
+    assert not contacts.foot_lock_offsets(points, np.zeros((T, 2), dtype=bool), floor).any()
+
+
+def test_live_settings_spread_the_search_and_bound_each_frame(setup):
+    """Live: the heading search takes one hypothesis a frame (those frames are not fitted), then
+    every frame is tracked; no frame costs more than a bounded number of landmark evaluations
+    (counted, not timed), while the offline search does all hypotheses in its first frame."""
+    from videomocap.fitting.monocular import LIVE_SETTINGS
+
+    skeleton, dofs, body = setup
+    truth = place(skeleton, dofs[:14])
+    pixels = project(body.landmarks(truth))
+    keypoints = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1)
+    prior = load_default().bind(skeleton)
+
+    def counted(settings, frames=len(keypoints)):
+        fitter = MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior, settings=settings)
+        evaluate, calls = fitter.kinematics.evaluate, []
+        fitter.kinematics.evaluate = lambda *a, **k: calls.append(1) or evaluate(*a, **k)
+        per_frame, results = [], []
+        for k in keypoints[:frames]:
+            before = len(calls)
+            results.append(fitter.fit(k))
+            per_frame.append(len(calls) - before)
+        return per_frame, results
+
+    sweep = LIVE_SETTINGS.search_headings // LIVE_SETTINGS.search_per_frame
+    live, results = counted(replace(LIVE_SETTINGS, pose_weight=LIGHT.pose_weight))
+    assert [r.fitted for r in results] == [False] * (sweep - 1) + [True] * (len(keypoints) - sweep + 1)
+    assert results[sweep - 1].reinitialised
+    assert max(live) <= 40 and np.mean(live[sweep:]) < 12
+    offline, _ = counted(LIGHT, frames=1)
+    assert offline[0] > 3 * max(live)
+    tracked = np.array([r.dofs for r in results[sweep:]])
+    assert metric_error(skeleton, tracked, truth[sweep:]) < 0.05

@@ -50,6 +50,8 @@ class CaptureSummary:
     reinitialised: int = 0
     seconds: float = 0.0
     loop_seconds: float = 0.0  # live: from the first frame on (start-up excluded)
+    loop_cpu_seconds: float = 0.0  # live: the process's CPU time over the same span (all threads)
+    frame_seconds: list[float] = field(default_factory=list)  # live: wall time of each frame's step
     interrupted: bool = False
     live: bool = False
     outputs: dict[str, str] = field(default_factory=dict)
@@ -268,9 +270,12 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
             Path(path).parent.mkdir(parents=True, exist_ok=True)
     given = read_keypoints(keypoints_in) if keypoints_in else None
     run = _capture_live if live else _capture_offline
-    return run(spec, output_amc, asf_path, joints=joints, keypoints_out=keypoints, overlay=overlay,
-               use_prior=use_prior, height_m=height_m, fov_deg=fov_deg, intrinsics=intrinsics, given=given,
-               detector=detector, max_frames=max_frames, progress=progress, source_options=source_options)
+    from videomocap.fitting.monocular import one_blas_thread
+
+    with one_blas_thread():  # the fitter's tiny matrices: BLAS threads only spin
+        return run(spec, output_amc, asf_path, joints=joints, keypoints_out=keypoints, overlay=overlay,
+                   use_prior=use_prior, height_m=height_m, fov_deg=fov_deg, intrinsics=intrinsics, given=given,
+                   detector=detector, max_frames=max_frames, progress=progress, source_options=source_options)
 
 
 def _bar(total, progress: bool, desc: str):
@@ -432,8 +437,16 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
                                                                if feet else np.full((1, 4, 3), np.nan))
             if not pending:
                 return
-            block = np.asarray(pending)
-            block = np.where(np.isfinite(block), block, state["last"] if state["last"] is not None else 0.0)
+            block = np.array(pending, dtype=np.float64)
+            # a frame without a pose (before the first fit: the heading search) holds the last
+            # pose written, or, before any, the first pose of the block
+            finite = np.isfinite(block).all(axis=1)
+            last = state["last"] if state["last"] is not None else (block[np.argmax(finite)] if finite.any() else None)
+            for t in range(len(block)):
+                if finite[t]:
+                    last = block[t]
+                else:
+                    block[t] = last if last is not None else 0.0
             state["last"] = block[-1]
             world, _ = contacts.level_dofs(skeleton, block, floor)
             amc = Motion(skeleton, world, fps).to_amc()
@@ -444,6 +457,7 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
             pending.clear()
 
         def step(frame):
+            began = time.perf_counter()
             kp = _keypoints_of(frame, given, detector)
             result = fitter.fit(kp)
             rows["index"].append(frame.index)
@@ -458,15 +472,18 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
                     state["floor"] = contacts.estimate_floor(np.asarray(feet))
                     fitter.set_floor(*state["floor"])
             dofs = result.dofs if result.fitted else None
-            if denoiser is not None:
+            state["started"] = state.get("started", False) or dofs is not None
+            if denoiser is not None and state["started"]:  # (it would start from a zero pose)
                 emit(denoiser.push(dofs, result.joint_confidence))
             else:
                 emit(dofs if dofs is not None else np.full(skeleton.n_dofs, np.nan))
+            summary.frame_seconds.append(time.perf_counter() - began)
             return kp, result
 
         def images():
             bar = _bar(max_frames or source.frame_count, progress, "capture")
             state["loop_start"] = time.perf_counter()
+            state["loop_cpu"] = time.process_time()
             try:
                 frame = first
                 while frame is not None:
@@ -505,6 +522,7 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
                 writer.abort()
                 raise
     summary.loop_seconds = time.perf_counter() - state.get("loop_start", start)
+    summary.loop_cpu_seconds = time.process_time() - state.get("loop_cpu", time.process_time())
     summary.outputs.update(amc=str(output_amc), asf=str(asf_path))
     summary.failures = summary.frames - summary.fitted
     n = len(rows["camera_dofs"])

@@ -86,6 +86,48 @@ def contact_anchors(foot_points: np.ndarray, contacts: np.ndarray, floor: tuple[
     return anchors
 
 
+def foot_lock_offsets(foot_points: np.ndarray, contacts: np.ndarray, floor: tuple[np.ndarray, float]) -> np.ndarray:
+    """``(T, 3)`` horizontal shifts of the whole body that hold every standing foot point still.
+
+    Each run of contact frames of a point (``contacts`` ``(T, F)``) gets the median of its
+    positions as its anchor; a frame's shift is the mean, over its standing points, of anchor
+    minus position, with the floor's normal component removed (sliding only: sinking is the
+    fitter's floor rows' job). Frames without a standing point take the shift interpolated
+    linearly between their neighbours (held at the ends), so the body never jumps. The anchors
+    are medians of the runs, so the shifts are local (zero-mean over each run): the path of the
+    body is kept, only the slide of the planted feet is taken out.
+    """
+    normal, _ = floor
+    points = np.asarray(foot_points, dtype=np.float64)
+    T, F = contacts.shape
+    total = np.zeros((T, 3))
+    count = np.zeros(T)
+    for f in range(F):
+        t = 0
+        while t < T:
+            if not contacts[t, f]:
+                t += 1
+                continue
+            end = t
+            while end < T and contacts[end, f]:
+                end += 1
+            if end - t >= 2:
+                run = points[t:end, f]
+                offset = np.median(run, axis=0) - run
+                total[t:end] += offset - (offset @ normal)[:, None] * normal
+                count[t:end] += 1
+            t = end
+    held = count > 0
+    out = np.zeros((T, 3))
+    if not held.any():
+        return out
+    out[held] = total[held] / count[held, None]
+    frames = np.arange(T)
+    for axis in range(3):
+        out[~held, axis] = np.interp(frames[~held], frames[held], out[held, axis])
+    return out
+
+
 def level_rotation(normal: np.ndarray) -> np.ndarray:
     """``(3, 3)`` rotation taking ``normal`` to +Y with the least turn (keeps the heading)."""
     normal = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)

@@ -25,6 +25,7 @@ loss discounts what is left.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -62,11 +63,14 @@ class FitSettings:
     keypoint is ignored / a frame is not fitted; ``pose_weight`` of the prior's pose term;
     ``temporal_std`` per frame at 30 fps (radians; ``translation_std`` metres); ``limit_std``
     radians; ``contact_std`` metres; ``iterations`` per tracked frame, ``search_iterations`` per
-    heading hypothesis; ``repair_swaps`` relabels left/right pairs against the prediction;
+    heading hypothesis; ``search_per_frame`` (0: all at once) spreads the heading search over
+    frames, that many hypotheses a frame (live: no frame pays for the whole search; the frames
+    of the sweep are reported not fitted, and a lost track waits for the next sweep instead of
+    searching at once); ``repair_swaps`` relabels left/right pairs against the prediction;
     ``restart_iterations`` of the second start, tried every ``restart_every`` tracked frames
     (``LIVE_SETTINGS``: fewer, for real time); ``flip_iterations`` per kinematic flip of each
-    upper arm and thigh, tried every ``flip_every`` frames (all four, or one in turn with
-    ``flip_one_at_a_time``); ``rest_std``
+    upper arm and thigh, tried every ``flip_every`` frames, half a period after the restarts
+    (all four, or one in turn with ``flip_one_at_a_time``); ``rest_std``
     radians, a weak pull of the joint angles to the rest pose;
     ``lost_error`` median robust error (in ``pixel_std``) that counts as lost.
     """
@@ -85,6 +89,7 @@ class FitSettings:
     iterations: int = 5
     search_iterations: int = 20
     search_headings: int = 8
+    search_per_frame: int = 0
     restart_iterations: int = 8
     restart_every: int = 1
     flip_iterations: int = 6
@@ -94,10 +99,20 @@ class FitSettings:
     lost_error: float = 4.0
 
 
-# Live capture: fewer iterations, a restart every 10th frame and one limb's flip every 5th
-# (about 6 landmark evaluations per frame on average instead of ~70 offline).
+# Live capture: fewer iterations, a restart every 10th frame and one limb's flip every 5th (never
+# on the same frame), the heading search two hypotheses a frame: about 6 landmark evaluations
+# per frame on average instead of ~70 offline, and at most ~30 on any frame.
 LIVE_SETTINGS = FitSettings(iterations=3, restart_every=10, flip_every=5, flip_iterations=4, flip_one_at_a_time=True,
-                            search_iterations=12)
+                            search_iterations=12, search_per_frame=1)
+
+
+def one_blas_thread():
+    """Context manager: BLAS on one thread. The fitter's matrices are tiny (~250 x 50): with
+    OpenBLAS's threads the per-frame CPU time doubled and, on a loaded machine, the wall time
+    went up fourfold (spinning threads waiting for a busy core)."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(1, user_api="blas")
 
 
 @dataclass
@@ -237,6 +252,7 @@ class MonocularFitter:
         self._x: np.ndarray | None = None
         self._x_previous: np.ndarray | None = None
         self._frames_tracked = 0
+        self._sweep: dict | None = None  # the heading search in progress (``search_per_frame``)
 
     def set_floor(self, normal: np.ndarray, offset: float) -> None:
         self.floor = (np.asarray(normal, dtype=np.float64), float(offset))
@@ -273,7 +289,13 @@ class MonocularFitter:
             return FrameFit(dofs, False, float("inf"), joint_confidence=np.zeros(self.skeleton.n_joints))
         swapped = 0
         reinit = self._x is None
-        if reinit:
+        if reinit and s.search_per_frame:
+            found = self._search_step(kp, sigma)
+            if found is None:  # the sweep goes on with the next frame
+                return FrameFit(np.full(self.skeleton.n_dofs, np.nan), False, float("inf"),
+                                joint_confidence=np.zeros(self.skeleton.n_joints))
+            x, err = found
+        elif reinit:
             x, err = self._search(kp, sigma)
         else:
             prediction = self._prediction()
@@ -281,17 +303,15 @@ class MonocularFitter:
                 kp, swapped = self._unswap(kp, prediction, sigma)
             x, err = self._solve(prediction, kp, sigma, prediction, s.iterations, contacts, checked=False)
             self._frames_tracked += 1
-            if s.restart_iterations and self._frames_tracked % s.restart_every == 0:
-                # a second start from the neutral pose at the tracked root, kept when it explains
-                # the frame better under the prior: tracking alone drifts into depth-flipped limbs
-                start = self._neutral_params.copy()
-                start[self._root_params] = x[self._root_params]
-                x2, err2 = self._solve(start, kp, sigma, None, s.restart_iterations, contacts)
-                if self._cost(x2, kp, sigma, contacts) < self._cost(x, kp, sigma, contacts):
-                    x, err = x2, err2
-            if s.flip_iterations and self._frames_tracked % s.flip_every == 0:
+            restart = bool(s.restart_iterations) and self._frames_tracked % s.restart_every == 0
+            if restart:
+                x, err = self._restart(x, err, kp, sigma, contacts)
+            if s.flip_iterations and (self._frames_tracked + s.flip_every // 2) % s.flip_every == 0:
                 x, err = self._try_flips(x, err, kp, sigma, contacts)
-            if err > s.lost_error:
+            if err > s.lost_error and s.search_per_frame:
+                if not restart:  # live: the cheap second start first; still lost: the sweep
+                    x, err = self._restart(x, err, kp, sigma, contacts)
+            elif err > s.lost_error:
                 x2, err2 = self._search(kp, sigma)
                 if err2 < err:
                     x, err, reinit = x2, err2, True
@@ -324,6 +344,16 @@ class MonocularFitter:
         dofs = self.A @ x
         landmarks = self.kinematics.evaluate(dofs, jacobian=False)[0][:_K] @ CAMERA_FROM_WORLD.T
         return replace(result, dofs=dofs, error=float(err), landmarks=landmarks)
+
+    def _restart(self, x: np.ndarray, err: float, kp: np.ndarray, sigma: float, contacts) -> tuple[np.ndarray, float]:
+        """A second start from the neutral pose at the tracked root, kept when it explains the
+        frame better under the prior: tracking alone drifts into depth-flipped limbs."""
+        start = self._neutral_params.copy()
+        start[self._root_params] = x[self._root_params]
+        x2, err2 = self._solve(start, kp, sigma, None, self.settings.restart_iterations, contacts)
+        if self._cost(x2, kp, sigma, contacts) < self._cost(x, kp, sigma, contacts):
+            return x2, err2
+        return x, err
 
     def _advance(self, x: np.ndarray | None) -> None:
         if x is None:
@@ -367,20 +397,48 @@ class MonocularFitter:
         s = self.settings
         start = self._root_start(kp)
         best = (None, np.inf)
-        headings = np.linspace(0.0, 2 * np.pi, s.search_headings, endpoint=False)
-        for heading in headings:
-            dofs = self._neutral.copy()
-            dofs[self.translation_columns] = start - self.skeleton.root_position
-            if self.heading_column is not None:
-                dofs[self.heading_column] = heading
-            x0 = np.linalg.lstsq(self.A, dofs, rcond=None)[0]
-            # plain least squares first (every keypoint is an outlier at the start), then robust
-            x, _ = self._solve(x0, kp, sigma, None, s.search_iterations // 2, {}, robust=1e6)
-            x, err = self._solve(x, kp, sigma, None, s.search_iterations - s.search_iterations // 2, {})
+        for heading in np.linspace(0.0, 2 * np.pi, s.search_headings, endpoint=False):
+            x, err = self._heading_hypothesis(kp, sigma, start, heading)
             if err < best[1]:
                 best = (x, err)
         self.contacts = {}
         return best
+
+    def _search_step(self, kp: np.ndarray, sigma: float) -> tuple[np.ndarray, float] | None:
+        """One frame's share of the heading search: the best hypothesis so far re-solved on this
+        frame (the person moves on), then ``search_per_frame`` new headings; the best once every
+        heading was tried, else None."""
+        s = self.settings
+        if self._sweep is None:
+            self._sweep = {"next": 0, "best": None}
+        sweep = self._sweep
+        if sweep["best"] is not None:
+            sweep["best"] = self._solve(sweep["best"][0], kp, sigma, None, s.iterations, {})
+        start = self._root_start(kp)
+        end = min(sweep["next"] + s.search_per_frame, s.search_headings)
+        for i in range(sweep["next"], end):
+            x, err = self._heading_hypothesis(kp, sigma, start, 2 * np.pi * i / s.search_headings)
+            if sweep["best"] is None or err < sweep["best"][1]:
+                sweep["best"] = (x, err)
+        sweep["next"] = end
+        if end < s.search_headings:
+            return None
+        self._sweep = None
+        self.contacts = {}
+        return sweep["best"]
+
+    def _heading_hypothesis(self, kp: np.ndarray, sigma: float, start: np.ndarray, heading: float
+                            ) -> tuple[np.ndarray, float]:
+        """The neutral pose at ``start`` facing ``heading``, solved onto the keypoints."""
+        s = self.settings
+        dofs = self._neutral.copy()
+        dofs[self.translation_columns] = start - self.skeleton.root_position
+        if self.heading_column is not None:
+            dofs[self.heading_column] = heading
+        x0 = self._pinv @ dofs
+        # plain least squares first (every keypoint is an outlier at the start), then robust
+        x, _ = self._solve(x0, kp, sigma, None, s.search_iterations // 2, {}, robust=1e6)
+        return self._solve(x, kp, sigma, None, s.search_iterations - s.search_iterations // 2, {})
 
     def _root_start(self, kp: np.ndarray) -> np.ndarray:
         """Root position (camera-aligned world) from the torso's (or the body's) pixel size."""
@@ -688,9 +746,19 @@ def run_fitter(fitter: MonocularFitter, keypoints: np.ndarray, anchors: list[dic
     return results
 
 
+def _on_one_blas_thread(function):
+    @functools.wraps(function)
+    def wrapper(*args, **kwargs):
+        with one_blas_thread():
+            return function(*args, **kwargs)
+
+    return wrapper
+
+
+@_on_one_blas_thread
 def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float], fps: float, *,
              skeleton: Skeleton | None = None, height_m: float = 1.70, prior=None, use_prior: bool = True,
-             estimate_bones: bool = False, contacts: bool = True, smooth: bool = True,
+             estimate_bones: bool = False, contacts: bool = True, foot_lock: bool = True, smooth: bool = True,
              settings: FitSettings | None = None, progress=None) -> ClipFit:
     """Offline fit of a whole clip of keypoints ``(T, K, 3)`` (pixels + confidence).
 
@@ -700,7 +768,9 @@ def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float
        03_01), the template scaled to ``height_m`` fits better;
     3. (``use_prior`` and ``smooth``) the prior's offline denoiser over the clip;
     4. (``contacts``) the floor and the standing feet from that smoothed motion, each frame
-       refined with its feet anchored (``MonocularFitter.refine``), then smoothed again.
+       refined with its feet anchored (``MonocularFitter.refine``), then smoothed again;
+    5. (``contacts`` and ``foot_lock``) the root shifted so that standing feet do not slide
+       (``contacts.foot_lock_offsets``: the smoothing lets them drift again).
 
     ``prior``: a ``MotionPrior`` (default: the shipped one when ``use_prior``). ``progress``:
     called with a frame count as frames are fitted (three passes at most).
@@ -756,11 +826,27 @@ def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float
         fitter.set_floor(*floor)
         results = [fitter.refine(r, keypoints[t], anchors[t]) for t, r in enumerate(results)]
         camera_dofs = smoothed(results)
+        if foot_lock:
+            camera_dofs = _lock_feet(fitter, camera_dofs, floor, fps)
     if progress is not None:
         progress(len(results))
     fitted = np.array([r.fitted for r in results])
     world, level = contact_model.level_dofs(skeleton, camera_dofs, floor)
     return ClipFit(skeleton, world, camera_dofs, fitted, np.array([r.reinitialised for r in results]), floor, level)
+
+
+def _lock_feet(fitter: MonocularFitter, camera_dofs: np.ndarray, floor, fps: float) -> np.ndarray:
+    """The smoothed clip with the root shifted so its standing feet do not slide
+    (``contacts.foot_lock_offsets``; the contacts found again on the smoothed motion)."""
+    from videomocap.fitting import contacts as contact_model
+
+    feet = np.array([fitter.kinematics.evaluate(d, jacobian=False)[0][list(FOOT_POINTS)] for d in camera_dofs])
+    standing = contact_model.detect_contacts(feet, floor, fps)
+    shift = contact_model.foot_lock_offsets(feet, standing, floor)
+    out = camera_dofs.copy()
+    for column in fitter.translation_columns:
+        out[:, column] += shift[:, "xyz".index(fitter.skeleton.channels[column][1][1])]
+    return out
 
 
 def _fill_gaps(dofs: np.ndarray, fitted: np.ndarray) -> np.ndarray:
