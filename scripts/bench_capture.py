@@ -1,16 +1,28 @@
 """Benchmark the monocular capture: prints one JSON object.
 
-Held-out renders: CMU clips of the val subjects (03, 17, 29; neither the prior nor the keypoint
-model saw them), each on a random skinned body seen by a random webcam (``videomocap.synth``),
-at 30 fps. Keypoints are the body's projected landmarks with detector-like corruption
-(``corrupt``: Gaussian noise scaled to the person's size, dropped and low-confidence points,
-left/right swaps of limb pairs, occasional gross outliers) -- and, once ``videomocap.detection``
-has a model, the real detector on the rendered frames. Each clip is fitted offline and live,
-with and without the prior; metrics over the 17 joints of ``metrics.METRIC_JOINTS`` in the
-camera frame: MPJPE after root alignment, PA-MPJPE, acceleration error (mm/frame^2), foot
-skating (m/s of the feet while on the floor) and the fitter's speed.
+Two splits of CMU clips (``--split``), each clip on a random skinned body seen by a random
+webcam (``videomocap.synth``) at 30 fps, its first ``--frames`` frames:
 
-    .venv/bin/python scripts/bench_capture.py [--frames 120] [--clips 03_01,17_03,...] [--quick]
+- ``test`` (default, the figures to report): every clip of the held-out subjects 03, 17 and 29
+  (neither the prior nor the keypoint model saw them; the shared data's "val" split);
+- ``val`` (the set the fitter's settings are chosen on, ``--set NAME=VALUE``): clips of
+  subjects the prior was built from (02, 05, 07, 09), walking, jumping, punching, bending,
+  dance. Settings are never chosen on ``test``.
+
+Keypoints are the body's projected landmarks with detector-like corruption (``corrupt``:
+Gaussian noise scaled to the person's size, dropped and low-confidence points, left/right swaps
+of limb pairs, occasional gross outliers); with ``--detector`` also the clip rendered to RGB
+(``synthesize_clip``, cached in ``build/bench_capture/renders``) through the keypoint model, as
+``capture`` runs it, and, for comparison on the same render, ground truth + ``corrupt()``. Each
+clip is fitted offline and live, with and without the prior; metrics over the 17 joints of
+``metrics.METRIC_JOINTS`` in the camera frame: MPJPE after root alignment, PA-MPJPE,
+acceleration error (mm/frame^2), foot skating (m/s of the feet while on the floor), the
+fitter's speed (wall and CPU). Speed at 640x480 on the bundled sample: offline fps, live capture
+end to end (decode + keypoint model + fit + online smoother + AMC write): steady fps, CPU ms
+per frame over all threads, slowest frame steps, the load average.
+
+    .venv/bin/python scripts/bench_capture.py [--split test|val] [--frames 120] [--clips 03_01,...]
+        [--quick] [--no-baseline] [--no-speed] [--detector] [--set NAME=VALUE ...] [--live-set ...]
         [--real]  (also: the real video in ../shared/data/real/video, needs the detector)
 """
 
@@ -21,6 +33,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny matrices: threads only cost
@@ -29,20 +42,44 @@ import numpy as np  # noqa: E402
 
 from videomocap.body import KEYPOINT_NAMES, Body, Shape, data_root  # noqa: E402
 from videomocap.capture import LIVE_LAG  # noqa: E402
+from videomocap.errors import SourceError  # noqa: E402
 from videomocap.fitting import contacts  # noqa: E402
 from videomocap.fitting.monocular import (  # noqa: E402
     CAMERA_FROM_WORLD,
     LIVE_SETTINGS,
     SWAP,
+    FitSettings,
     MonocularFitter,
     fit_clip,
+    one_blas_thread,
     person_height_px,
 )
 from videomocap.metrics import METRIC_JOINTS, acceleration_error, mpjpe, pa_mpjpe  # noqa: E402
 from videomocap.skeleton import forward_kinematics, load_amc, load_asf  # noqa: E402
 from videomocap.synth import cameras  # noqa: E402
 
-CLIPS = ("03_01", "17_03", "17_10", "29_02", "29_03")
+# test: every clip of the held-out subjects 03, 17 and 29 (the shared data's "val" split: neither
+# the prior nor the keypoint model saw them); the figures to report, never tuned on.
+# val: clips of subjects the prior was built from (02, 05, 07, 09), a mix of motions: the set on
+# which the fitter's settings are chosen.
+SPLITS = {
+    "test": (
+        "03_01",
+        "03_02",
+        "03_03",
+        "03_04",
+        "17_03",
+        "17_10",
+        "29_01",
+        "29_02",
+        "29_03",
+        "29_04",
+        "29_14",
+        "29_22",
+    ),
+    "val": ("02_01", "02_04", "02_05", "02_06", "05_02", "05_12", "07_05", "09_12"),
+}
+CLIPS = SPLITS["test"]
 
 
 def synthetic_case(clip: str, seed: int, frames: int, fps: float = 30.0) -> dict:
@@ -141,18 +178,20 @@ def evaluate(case: dict, fitted_camera_joints: np.ndarray, world_positions: np.n
 
 def run_offline(case: dict, keypoints: np.ndarray, use_prior: bool, **options) -> tuple[dict, float]:
     cam = case["camera"]
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     fit = fit_clip(keypoints, (cam.fx, cam.fy, cam.cx, cam.cy), case["fps"], use_prior=use_prior, **options)
     seconds = time.perf_counter() - start
     world = forward_kinematics(fit.skeleton, fit.dofs)
     metrics = evaluate(case, fit.camera_positions(), world, case["fps"], fit.skeleton)
     metrics["fitted_fraction"] = float(fit.fitted.mean())
     metrics["fps"] = len(keypoints) / seconds
+    metrics["cpu_ms_per_frame"] = 1000 * (time.process_time() - start_cpu) / len(keypoints)
     return metrics, seconds
 
 
-def run_live(case: dict, keypoints: np.ndarray, use_prior: bool) -> dict:
-    """Causal: one pass on the template skeleton, the online denoiser (lag 4) when the prior is on."""
+def run_live(case: dict, keypoints: np.ndarray, use_prior: bool, settings: FitSettings = LIVE_SETTINGS) -> dict:
+    """Causal: one pass on the template skeleton, the online denoiser (lag 4) when the prior is on.
+    Frames before the first fit hold the first fitted pose (as the live capture writes them)."""
     from videomocap.fitting import bones
     from videomocap.prior import OnlineDenoiser, load_default
 
@@ -164,57 +203,97 @@ def run_live(case: dict, keypoints: np.ndarray, use_prior: bool) -> dict:
         (cam.fx, cam.fy, cam.cx, cam.cy),
         case["fps"],
         prior.bind(skeleton) if prior else None,
-        LIVE_SETTINGS,
+        settings,
     )
     denoiser = OnlineDenoiser(skeleton, case["fps"], prior, lag=LIVE_LAG) if prior else None
-    out, latencies = [], []
+    out, latencies, cpu, fitted, started = [], [], [], [], False
+    limits = one_blas_thread()
     for t in range(len(keypoints)):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         r = fitter.fit(keypoints[t])
-        if denoiser is not None:
+        fitted.append(r.fitted)
+        started = started or r.fitted
+        if denoiser is not None and started:  # frames before the first fit: no pose (as capture)
             frame = denoiser.push(r.dofs if r.fitted else None, r.joint_confidence)
             if frame is not None:
                 out.append(frame)
         else:
             out.append(r.dofs)
         latencies.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
     if denoiser is not None:
         out.extend(denoiser.flush())
-    dofs = np.asarray(out)
-    dofs = np.where(np.isfinite(dofs), dofs, 0.0)
+    limits.restore_original_limits()
+    dofs = hold_gaps(np.asarray(out))
     camera_joints = forward_kinematics(skeleton, dofs) @ CAMERA_FROM_WORLD.T
     world = camera_joints @ CAMERA_FROM_WORLD  # roughly level; skating needs Y up only
     metrics = evaluate(case, camera_joints, world, case["fps"], skeleton)
     steady = np.asarray(latencies[10:]) if len(latencies) > 20 else np.asarray(latencies)
     metrics["fit_ms_median"] = 1000 * float(np.median(steady))
     metrics["fit_ms_p95"] = 1000 * float(np.percentile(steady, 95))
+    metrics["fit_cpu_ms_mean"] = 1000 * float(np.mean(cpu))
+    metrics["fit_cpu_ms_max"] = 1000 * float(np.max(cpu))
+    metrics["fitted_fraction"] = float(np.mean(fitted))
     metrics["lag_frames"] = LIVE_LAG if denoiser is not None else 0
     metrics["latency_ms"] = metrics["fit_ms_median"] + 1000 * metrics["lag_frames"] / case["fps"]
     return metrics
 
 
+def hold_gaps(dofs: np.ndarray) -> np.ndarray:
+    """Rows with NaN take the last finite row before them (the first finite row at the start)."""
+    dofs = np.array(dofs, dtype=np.float64)
+    good = np.flatnonzero(np.isfinite(dofs).all(axis=1))
+    if len(good) == 0:
+        return np.zeros_like(dofs)
+    source = good[np.clip(np.searchsorted(good, np.arange(len(dofs)), side="right") - 1, 0, None)]
+    return dofs[source]
+
+
+def live_speed(video: Path, tmp: Path, keypoints_in: Path | None = None) -> dict:
+    """Live capture of ``video`` end to end (decode + keypoints + fit + online smoother + AMC
+    write; the keypoint model unless ``keypoints_in``): steady frames/s from the first frame on
+    (model loading excluded), the process's CPU time per frame (every thread: decoding, ONNX
+    Runtime, the fit), and the wall time of the slowest frames' steps."""
+    from videomocap.capture import capture
+
+    summary = capture(video, tmp / "live.amc", keypoints_in=keypoints_in, live=True, progress=False)
+    steps = 1000 * np.asarray(summary.frame_seconds)
+    return {
+        "video": video.name,
+        "keypoints": "file" if keypoints_in else "keypoint model",
+        "frames": summary.frames,
+        "fitted": summary.fitted,
+        "steady_fps": round(summary.frames / max(summary.loop_seconds, 1e-9), 2),
+        "cpu_ms_per_frame": round(1000 * summary.loop_cpu_seconds / max(summary.frames, 1), 2),
+        "step_ms_median": round(float(np.median(steps)), 2),
+        "step_ms_p95": round(float(np.percentile(steps, 95)), 2),
+        "step_ms_max": round(float(steps.max()), 2),
+        "load_average": round(os.getloadavg()[0], 2),
+    }
+
+
 def speed_on_sample(tmp: Path) -> dict:
-    """Whole-pipeline speed at 640x480 on the bundled sample (decode + fit + write; keypoints
-    from its file, so the keypoint model's time is not in it): offline and live frames/s."""
+    """Whole-pipeline speed at 640x480 on the bundled sample: offline (keypoints from its file),
+    live with its keypoints file and live with the keypoint model (``live_speed``)."""
     from videomocap.capture import capture
 
     data = Path(__file__).resolve().parents[1] / "videomocap" / "data"
-    out = {}
-    for live in (False, True):
-        summary = capture(
-            data / "sample.mp4",
-            tmp / f"speed_{live}.amc",
-            keypoints_in=data / "sample.keypoints.json",
-            live=live,
-            progress=False,
-        )
-        out["live" if live else "offline"] = {
+    start = time.perf_counter()
+    summary = capture(
+        data / "sample.mp4", tmp / "offline.amc", keypoints_in=data / "sample.keypoints.json", progress=False
+    )
+    out = {
+        "offline": {
             "frames": summary.frames,
-            "fps": round(summary.fps, 2),
+            "fps": round(summary.frames / (time.perf_counter() - start), 2),
             "fitted": summary.fitted,
         }
-        if live:  # frames/s once running (model loading and the body's set-up excluded)
-            out["live"]["steady_fps"] = round((summary.frames - 1) / max(summary.loop_seconds, 1e-9), 2)
+    }
+    out["live_keypoints_file"] = live_speed(data / "sample.mp4", tmp, data / "sample.keypoints.json")
+    try:
+        out["live"] = live_speed(data / "sample.mp4", tmp)
+    except SourceError as error:  # no keypoint model (onnxruntime not installed)
+        out["live"] = {"skipped": str(error)}
     return out
 
 
@@ -223,7 +302,6 @@ def real_video(tmp: Path) -> dict:
     fraction fitted, jitter (mean joint acceleration, mm/frame^2, camera frame) and bone-length
     stability (the skeleton is fixed per clip: the spread of the joints JSON's bone lengths)."""
     from videomocap.capture import capture
-    from videomocap.errors import SourceError
     from videomocap.viewer.joints_json import read_joints_json
 
     video = data_root() / "real" / "video" / "sports2d_demo" / "demo_1280x720_h264.mp4"
@@ -246,50 +324,157 @@ def real_video(tmp: Path) -> dict:
     }
 
 
+RENDERS = Path("build/bench_capture/renders")
+
+
+def rendered_case(clip: str, seed: int, frames: int) -> dict:
+    """``synthetic_case`` for a clip rendered to RGB (``videomocap.synth.synthesize_clip``: a
+    random skinned, dressed body in front of a random background, 640x480, 30 fps), cached in
+    ``RENDERS``; plus ``video`` (its rgb.mp4) and ``pixels`` from its annotations."""
+    from videomocap.synth.clip import synthesize_clip
+
+    subject = clip.split("_")[0]
+    cmu = data_root() / "cmu"
+    asf, amc = cmu / subject / f"{subject}.asf.gz", cmu / subject / f"{clip}.amc.gz"
+    folder = RENDERS / f"{clip}_s{seed}_f{frames}"
+    if not (folder / "annotations.json").exists():
+        synthesize_clip(asf, amc, folder, every=4, seed=seed, video=True, max_frames=frames)
+    document = json.loads((folder / "annotations.json").read_text())
+    images = [im for im in document["images"] if im.get("modality", "rgb") == "rgb"]
+    by_image = {a["image_id"]: a for a in document["annotations"]}
+    skeleton = load_asf(asf)
+    motion = load_amc(amc, skeleton).grounded()
+    dofs = motion.dofs[[im["frame_index"] for im in images]]
+    c = images[0]["camera"]
+    camera = cameras.Camera(
+        c["width"],
+        c["height"],
+        c["fx"],
+        c["fy"],
+        c["cx"],
+        c["cy"],
+        np.asarray(c["R_world_to_camera"]),
+        np.asarray(c["t_world_to_camera"]),
+        kind=c["kind"],
+    )
+    return {
+        "skeleton": skeleton,
+        "dofs": dofs,
+        "camera": camera,
+        "pixels": np.array([by_image[im["id"]]["keypoints_2d_all"] for im in images], dtype=np.float64),
+        "joints_camera": camera.to_camera(forward_kinematics(skeleton, dofs)),
+        "fps": motion.fps / 4,
+        "rng": np.random.default_rng(seed),
+        "video": folder / "rgb.mp4",
+    }
+
+
+def detected_keypoints(video: Path) -> np.ndarray:
+    """The keypoint model on every frame of ``video`` (as ``capture`` runs it): ``(T, 24, 3)``."""
+    from videomocap.capture import make_detector
+    from videomocap.sources import open_source
+
+    detector = make_detector()
+    with open_source(video) as source:
+        return np.array([detector(frame.color) for frame in source])
+
+
 def mean_over(rows: list[dict]) -> dict:
     keys = rows[0].keys()
     return {k: round(float(np.mean([r[k] for r in rows])), 3) for k in keys}
 
 
+def parse_settings(pairs: list[str], base: FitSettings) -> FitSettings:
+    """``["pose_weight=0.5", ...]`` applied to ``base`` (types from the field's default)."""
+    changes = {}
+    for pair in pairs:
+        name, _, value = pair.partition("=")
+        if not hasattr(base, name):
+            raise SystemExit(f"--set: FitSettings has no {name!r}")
+        kind = type(getattr(base, name))
+        changes[name] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
+    return replace(base, **changes)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--split",
+        choices=sorted(SPLITS),
+        default="test",
+        help="test: the held-out subjects (report these); val: train subjects (tune on these)",
+    )
+    parser.add_argument("--clips", default=None, help="comma-separated clips instead of the split's")
     parser.add_argument("--frames", type=int, default=120)
-    parser.add_argument("--clips", default=",".join(CLIPS))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="offline only, no live runs")
+    parser.add_argument("--no-baseline", action="store_true", help="no --no-prior runs (tuning)")
+    parser.add_argument("--no-speed", action="store_true", help="skip the speed runs on the sample")
     parser.add_argument("--clean", action="store_true", help="also fit uncorrupted keypoints")
+    parser.add_argument(
+        "--detector",
+        action="store_true",
+        help="also the clips rendered to RGB through the keypoint model (and, on the same renders, "
+        "ground truth + corrupt())",
+    )
     parser.add_argument("--real", action="store_true", help="also the real video (needs the keypoint model)")
     parser.add_argument("--live-only", action="store_true", help="live runs only (latency), no offline")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="NAME=VALUE", help="offline FitSettings override (repeatable)"
+    )
+    parser.add_argument(
+        "--live-set", action="append", default=[], metavar="NAME=VALUE", help="live FitSettings override (repeatable)"
+    )
     args = parser.parse_args(argv)
+    clips = args.clips.split(",") if args.clips else list(SPLITS[args.split])
+    offline_settings = parse_settings(args.set, FitSettings())
+    live_settings = parse_settings(args.live_set, LIVE_SETTINGS)
     report: dict = {
-        "clips": args.clips.split(","),
+        "split": "custom" if args.clips else args.split,
+        "clips": clips,
         "frames": args.frames,
         "seed": args.seed,
+        "settings_changed": {"offline": args.set, "live": args.live_set},
         "keypoints": "synthetic ground truth + corrupt() noise",
         "per_clip": {},
     }
     rows: dict[str, list[dict]] = {}
-    for n, clip in enumerate(args.clips.split(",")):
-        case = synthetic_case(clip, args.seed + n, args.frames)
+    for clip in clips:
+        seed = args.seed + int(clip.replace("_", ""))  # a clip's body and camera do not depend on the list
+        case = synthetic_case(clip, seed, args.frames)
         keypoints = corrupt(case["pixels"], case["rng"])
         entry = {}
         for label, prior in (("prior", True), ("no_prior", False)):
+            if not prior and args.no_baseline:
+                continue
             if not args.live_only:
-                entry[f"offline_{label}"], _ = run_offline(case, keypoints, prior)
+                entry[f"offline_{label}"], _ = run_offline(case, keypoints, prior, settings=offline_settings)
             if not args.quick:
-                entry[f"live_{label}"] = run_live(case, keypoints, prior)
+                entry[f"live_{label}"] = run_live(case, keypoints, prior, live_settings)
         if args.clean:
             clean = np.concatenate([case["pixels"], np.ones(case["pixels"].shape[:2] + (1,))], -1)
-            entry["offline_prior_clean"], _ = run_offline(case, clean, True)
+            entry["offline_prior_clean"], _ = run_offline(case, clean, True, settings=offline_settings)
+        if args.detector:
+            rendered = rendered_case(clip, seed, args.frames)
+            detected = detected_keypoints(rendered["video"])
+            entry["rgb_detector_offline_prior"], _ = run_offline(rendered, detected, True, settings=offline_settings)
+            entry["rgb_truth_corrupt_offline_prior"], _ = run_offline(
+                rendered, corrupt(rendered["pixels"], rendered["rng"]), True, settings=offline_settings
+            )
+            if not args.quick:
+                entry["rgb_detector_live_prior"] = run_live(rendered, detected, True, live_settings)
         report["per_clip"][clip] = {k: {m: round(v, 3) for m, v in d.items()} for k, d in entry.items()}
         for k, d in entry.items():
             rows.setdefault(k, []).append(d)
-        print(clip, json.dumps(report["per_clip"][clip]), file=sys.stderr)
+        print(clip, json.dumps(report["per_clip"][clip]), file=sys.stderr, flush=True)
     report["mean"] = {k: mean_over(v) for k, v in rows.items()}
+    report["worst_clip_pa_mpjpe_mm"] = {k: round(max(r["pa_mpjpe_mm"] for r in v), 3) for k, v in rows.items()}
+    report["clips_over_60mm"] = {k: sum(r["pa_mpjpe_mm"] > 60 for r in v) for k, v in rows.items()}
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        report["speed_640x480_sample"] = speed_on_sample(Path(tmp))
+        if not args.no_speed:
+            report["speed_640x480_sample"] = speed_on_sample(Path(tmp))
         if args.real:
             keep = Path("build")
             keep.mkdir(exist_ok=True)
