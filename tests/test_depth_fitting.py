@@ -210,3 +210,35 @@ def test_joints_need_joint_names(scene):
         fitter.fit(segmenter.segment(depth), scene["intrinsics"], depth, _Joints(np.zeros((3, 3)), np.ones(3)))
     with pytest.raises(ValueError, match="not bones"):
         DepthFitter(scene["skeleton"], body=scene["body"], joint_names=("root", "elbow"))
+
+
+def test_joint_term_jacobian_matches_finite_differences(scene):
+    """The joint term's analytic Jacobian (dofs, bone-length scales, girth) against central
+    differences of its residuals (the term alone is smooth, unlike nearest-point matching)."""
+    skeleton = scene["skeleton"]
+    fitter = DepthFitter(skeleton, body=scene["body"], joint_names=skeleton.names)
+    rng = np.random.default_rng(2)
+    bones = np.array([skeleton.index(name) for name in METRIC_JOINTS])
+    G = len(fitter.group_names)
+    x = np.r_[rng.normal(0, 0.3, len(fitter.active)), rng.uniform(0.9, 1.1, G), 1.0]
+    ctx = {
+        "ik_only": True,
+        "calibrate": True,
+        "base": np.zeros(skeleton.n_dofs),
+        "prediction": None,
+        "scale_reference": x[len(fitter.active) :].copy(),
+        "girth": 1.0,
+        "lengths": fitter.lengths(),
+    }
+    # targets within the Huber knee (its weight is held fixed in the Gauss-Newton Jacobian)
+    model = fitter._model_joints(x, ctx)[bones]
+    ctx["joints"] = (bones, model + rng.normal(0, 0.015, model.shape), rng.uniform(0.5, 1.0, len(bones)))
+    residuals, jacobian = fitter._residuals(x, ctx)
+    numeric = np.empty_like(jacobian)
+    for k in range(len(x)):
+        step = np.zeros(len(x))
+        step[k] = 1e-6
+        numeric[:, k] = (fitter._residuals(x + step, ctx, False)[0] - fitter._residuals(x - step, ctx, False)[0]) / 2e-6
+    n = 3 * len(bones)  # the joint rows come first
+    assert np.abs(numeric[:n]).max() > 1.0  # the term moves with the parameters
+    np.testing.assert_allclose(jacobian[:n], numeric[:n], atol=1e-5 * np.abs(numeric[:n]).max())

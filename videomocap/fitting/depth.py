@@ -35,10 +35,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import ndimage
 
 from videomocap.body import Body
-from videomocap.fitting.segmentation import Plane, Segmentation
+from videomocap.fitting.segmentation import Plane, Segmentation, dilate, nearest_set_pixel
 from videomocap.skeleton import Skeleton
 
 # The dofs the fitter moves; the others (wrists, hands, fingers, toes) stay at zero: a
@@ -236,6 +235,18 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of ``a (N, 3)`` and ``b (N, 3)`` (np.cross costs more at this size)."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
+
+
 def _fk_rest(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
     from videomocap.skeleton import fk
 
@@ -393,6 +404,11 @@ class DepthFitSettings:
     joint_reinit_distance: float = 0.15
     joint_reinit_worst: float = 0.3
     joint_reinit_frames: int = 3
+    joint_ik_iterations: int = 2
+    # with joints the surface terms only refine: fewer points and iterations per tracked frame
+    joint_points: int = 200
+    joint_iterations: int = 3
+    joint_ik_temporal_scale: float = 4.0
 
 
 @dataclass(frozen=True)
@@ -484,6 +500,10 @@ class DepthFitter:
         strict = self.kinematics.ancestors.copy()
         strict[np.arange(s.n_joints), np.arange(s.n_joints)] = False
         self._strict_ancestors = strict.astype(np.float64)
+        # per joint and fitted dof: does the dof move the joint's bone (an ancestor or itself)
+        self._ancestor_of_column = self.kinematics.ancestors[:, self.kinematics.joint_of_column[self.active]].astype(
+            np.float64
+        )
         self._translation_slots = np.array([i for i, c in enumerate(self.active) if s.channels[c][1][0] == "t"])
         self._translation_axes = np.array(
             ["xyz".index(s.channels[c][1][1]) for c in self.active if s.channels[c][1][0] == "t"]
@@ -596,10 +616,16 @@ class DepthFitter:
     def _point_jacobian(self, q, bone, along, across_rot, positions, rotations, axes, pivots, lengths, with_lengths):
         """d q / d params for points ``q (N, 3)`` on bones ``bone (N,)``: ``(N, P, 3)``."""
         active = self.active
-        joint = self.kinematics.joint_of_column[active]
-        anc = self.kinematics.ancestors[bone][:, joint]  # (N, A)
-        rel = q[:, None, :] - pivots[active][None, :, :]
-        dq = np.cross(axes[active][None, :, :], rel) * anc[..., None]
+        omega = axes[active]  # (A, 3)
+        A = len(active)
+        # omega x (q - pivot) = S(omega) q - omega x pivot, every (point, dof) pair in one product
+        skew = np.zeros((3, A, 3))
+        skew[2, :, 1], skew[1, :, 2] = -omega[:, 0], omega[:, 0]
+        skew[0, :, 2], skew[2, :, 0] = -omega[:, 1], omega[:, 1]
+        skew[1, :, 0], skew[0, :, 1] = -omega[:, 2], omega[:, 2]
+        dq = (q @ skew.reshape(3, A * 3)).reshape(len(q), A, 3)
+        dq -= _cross(omega, pivots[active])[None]
+        dq *= self._ancestor_of_column[bone][..., None]
         dq[:, self._translation_slots, self._translation_axes] = 1.0
         if not with_lengths:
             return dq
@@ -608,7 +634,8 @@ class DepthFitter:
         coefficient = self._strict_ancestors[bone] * self.base_lengths[None, :]
         coefficient[np.arange(len(q)), bone] = along * self.base_lengths[bone]
         world_dirs = np.einsum("jab,jb->ja", rotations, self.template.directions)  # (J, 3)
-        dl = np.einsum("nm,mg,mi->ngi", coefficient, self._group_onehot, world_dirs)
+        per_group = (self._group_onehot[:, :, None] * world_dirs[:, None, :]).reshape(len(world_dirs), -1)
+        dl = (coefficient @ per_group).reshape(len(q), -1, 3)
         return np.concatenate([dq, dl, across_rot[:, None, :]], axis=1)
 
     def _residuals(self, x, ctx, with_jacobian=True):
@@ -624,9 +651,12 @@ class DepthFitter:
         else:
             scales, girth = None, ctx["girth"]
         lengths = self.lengths(scales) if calibrate else ctx["lengths"]
-        positions, rotations, axes, pivots, ends = self._capsule_ends(dofs, lengths, girth)
-        radii = self.capsules.radii * girth
         rows, jacs = [], []
+        if self.settings.model == "surface" or ctx.get("ik_only"):
+            positions, rotations, axes, pivots = self.kinematics.pose(dofs, lengths)
+        else:
+            positions, rotations, axes, pivots, ends = self._capsule_ends(dofs, lengths, girth)
+            radii = self.capsules.radii * girth
         if ctx.get("ik_only"):  # a start by inverse kinematics: the joints and regularisers alone
             self._joint_rows(ctx, with_jacobian, positions, rotations, axes, pivots, lengths, calibrate, rows, jacs)
             return self._regularisers(x, ctx, with_jacobian, dofs, calibrate, rows, jacs)
@@ -920,6 +950,7 @@ class DepthFitter:
         the others. Each candidate is evaluated with its Jacobian (steps are rarely rejected)."""
         r, J = self._residuals(x, ctx)
         cost = float(r @ r)
+        rms = ctx.get("last_rms")
         mu = 1e-3
         for _ in range(iterations):
             if free is not None:
@@ -937,25 +968,26 @@ class DepthFitter:
                 mu *= 10.0
             else:
                 break
-            x, r, J, cost = candidate, r_new, J_new, cost_new
+            x, r, J, cost, rms = candidate, r_new, J_new, cost_new, ctx.get("last_rms")
             mu = max(mu / 3.0, 1e-6)
             if np.max(np.abs(step)) < 2e-3:
                 break
-        self._residuals(x, ctx, with_jacobian=False)  # leaves the data rms of x in ctx
+        ctx["last_rms"] = rms  # the data rms of x (a rejected candidate's is not)
         return x, cost
 
     # -------------------------------------------------------------- per frame
 
-    def _context(self, seg: Segmentation, intrinsics, depth):
+    def _context(self, seg: Segmentation, intrinsics, depth, with_joints: bool = False):
         st = self.settings
         points = seg.points
-        if len(points) > st.points:
-            pick = self._rng.choice(len(points), st.points, replace=False)
+        count = st.joint_points if with_joints else st.points
+        if len(points) > count:
+            pick = self._rng.choice(len(points), count, replace=False)
             points = points[pick]
         T = seg.world_from_camera
         world = points @ T[:, :3].T + T[:, 3]
-        mask = ndimage.binary_dilation(seg.mask, iterations=2)
-        _, (nearest_rows, nearest_cols) = ndimage.distance_transform_edt(~mask, return_indices=True)
+        mask = dilate(seg.mask, 2)
+        nearest_rows, nearest_cols = nearest_set_pixel(mask)
         return {
             "points": world,
             "world_from_camera": T,
@@ -1032,9 +1064,9 @@ class DepthFitter:
             for hypothesis in self._hypotheses or ():
                 hypothesis.trail.append(missed)
             return missed
-        ctx = self._context(seg, intrinsics, depth)
-        ctx["floor"] = seg.floor is not None
         observed = self._observed_joints(joints, seg.world_from_camera)
+        ctx = self._context(seg, intrinsics, depth, with_joints=observed is not None)
+        ctx["floor"] = seg.floor is not None
         st = self.state
         if st.scales is None:
             height = self._stature(ctx) if seg.floor is not None else None
@@ -1259,7 +1291,15 @@ class DepthFitter:
         prediction = ctx["prediction_x"]
         ctx["prediction"] = prediction
         ctx["temporal_scale"] = 1.0
-        x, cost = self._solve(np.r_[prediction, ctx["extra"]], ctx, self.settings.iterations)
+        x = np.r_[prediction, ctx["extra"]]
+        if ctx.get("joints") is not None and self.settings.joint_ik_iterations:
+            # the joints set the global configuration (a limb far from its joints swings there
+            # unhindered by the surface terms' local minima), then every term refines it
+            ctx["ik_only"], ctx["temporal_scale"] = True, self.settings.joint_ik_temporal_scale
+            x, _ = self._solve(x, ctx, self.settings.joint_ik_iterations)
+            ctx["ik_only"], ctx["temporal_scale"] = False, 1.0
+        iterations = self.settings.joint_iterations if ctx.get("joints") is not None else self.settings.iterations
+        x, cost = self._solve(x, ctx, iterations)
         return x, cost, ctx["last_rms"]
 
     def _update(self, ctx, x, rms) -> FitResult:

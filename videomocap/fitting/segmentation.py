@@ -14,7 +14,8 @@ world-from-camera transform). Per frame:
    component nearest the image centre on the first frame, then every component mostly inside a
    vertical cylinder around the tracked person.
 
-Everything is numpy/scipy; the world frame it defines is Y up (the floor normal, or the
+Everything is numpy and OpenCV (its morphology, components and distance transform cost a
+fraction of scipy.ndimage's); the world frame it defines is Y up (the floor normal, or the
 camera's -y without a floor), X along the camera's x, Z towards the camera.
 """
 
@@ -23,8 +24,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from videomocap.sources import CameraIntrinsics
 
@@ -94,6 +95,29 @@ def world_from_camera(floor: Plane | None) -> np.ndarray:
     return np.concatenate([rotation, (-rotation @ origin)[:, None]], axis=1)
 
 
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+_SQUARE = np.ones((3, 3), np.uint8)
+
+
+def dilate(mask: np.ndarray, iterations: int = 1) -> np.ndarray:
+    """``mask (H, W) bool`` grown by ``iterations`` 4-neighbour steps (scipy's
+    ``binary_dilation`` with its default cross)."""
+    return cv2.dilate(mask.view(np.uint8), _CROSS, iterations=iterations).view(bool)
+
+
+def nearest_set_pixel(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel of ``mask (H, W) bool``, the ``(rows (H, W), cols (H, W))`` of its nearest set
+    pixel (Euclidean, OpenCV's 5x5 mask: rarely up to half a pixel further than the exact one)."""
+    source = np.where(mask, 0, 1).astype(np.uint8)
+    _, labels = cv2.distanceTransformWithLabels(source, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    rows, cols = np.nonzero(mask)
+    lookup_rows = np.zeros(labels.max() + 1, np.intp)
+    lookup_cols = np.zeros(labels.max() + 1, np.intp)
+    lookup_rows[labels[rows, cols]] = rows
+    lookup_cols[labels[rows, cols]] = cols
+    return lookup_rows[labels], lookup_cols[labels]
+
+
 def depth_edges(depth: np.ndarray, relative: float = 0.03, absolute: float = 0.03) -> np.ndarray:
     """Pixels ``(H, W) bool`` at a depth jump to a 4-neighbour larger than
     ``absolute + relative * z`` metres (or next to a missing reading)."""
@@ -125,26 +149,31 @@ class BackgroundModel:
         self.depth = np.full(shape, np.nan, dtype=np.float32)
         self.tolerance = float(tolerance)
         self.fill_pixels = float(fill_pixels)
-        self._filled: np.ndarray | None = None
+        self._filled: np.ndarray | None = None  # fill values of the never-seen pixels
+        self._filled_at = 0
+        self.refill = 10
         self._updates = 0
         self.source = np.zeros(shape, dtype=bool)  # pixels whose depth may fill never-seen ones
 
     def filled(self) -> np.ndarray:
         """The background with never-seen pixels (where the person has always been) given the
-        nearest seen background depth, so the surface a person uncovers is background too."""
-        if self._filled is None or self._updates % 5 == 0:
+        nearest seen background depth, so the surface a person uncovers is background too.
+        The fill (a distance transform) is redone every ``refill`` updates; learned pixels
+        show at once."""
+        # redone after 1, 2, 4, 8 updates (a new background), then every ``refill``
+        if self._filled is None or self._updates - self._filled_at >= min(self.refill, max(1, self._filled_at)):
+            self._filled_at = self._updates
             known = np.isfinite(self.depth) & self.source
             if known.all() or not known.any():
-                self._filled = self.depth.copy()
+                self._filled = np.full(self.depth.shape, np.nan, np.float32)
             else:
-                distance, (rows, cols) = ndimage.distance_transform_edt(~known, return_indices=True)
+                rows, cols = nearest_set_pixel(known)
+                grid_rows, grid_cols = np.indices(known.shape, sparse=True)
                 # only a few pixels in: a far source (a side wall) says nothing about what is
                 # behind the person
-                near = distance <= self.fill_pixels
-                self._filled = np.where(
-                    np.isfinite(self.depth), self.depth, np.where(near, self.depth[rows, cols], np.nan)
-                )
-        return self._filled
+                near = (rows - grid_rows) ** 2 + (cols - grid_cols) ** 2 <= self.fill_pixels**2
+                self._filled = np.where(near, self.depth[rows, cols], np.nan).astype(np.float32)
+        return np.where(np.isfinite(self.depth), self.depth, self._filled)
 
     def is_background(self, depth: np.ndarray) -> np.ndarray:
         background = self.filled()
@@ -164,8 +193,6 @@ class BackgroundModel:
         learned = replace | blend
         self.source[learned] = True if low is None else ~low[learned]
         self._updates += 1
-        if replace.any() and self._updates % 5 != 0:
-            self._filled = None
 
 
 class PersonSegmenter:
@@ -242,17 +269,18 @@ class PersonSegmenter:
         if self.background is not None:
             candidate &= ~self.background.is_background(depth)
         candidate &= ~depth_edges(depth)
-        labels, count = ndimage.label(candidate)
+        count, labels = cv2.connectedComponents(candidate.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+        count -= 1  # the background label 0
         mask = np.zeros_like(valid)
         found = False
         if count:
             mask, found = self._choose(depth, labels, count, fx, fy)
         if found:
             # the rims cut away as depth edges belong to the person when they are near it
-            grown = ndimage.binary_dilation(mask, iterations=1) & valid & ~mask
+            grown = dilate(mask, 1) & valid & ~mask
             if grown.any():
                 with np.errstate(invalid="ignore"):
-                    near = np.abs(depth - ndimage.grey_dilation(np.where(mask, depth, 0.0), size=3)) < 0.1
+                    near = np.abs(depth - cv2.dilate(np.where(mask, depth, np.float32(0.0)), _SQUARE)) < 0.1
                 mask |= grown & near & (candidate | ~self._floor_or_background(depth))
         points, pixels = backproject(depth, self.intrinsics, mask)
         if found:
@@ -268,7 +296,7 @@ class PersonSegmenter:
                 person_depth = float(np.median(points[:, 2]))
                 with np.errstate(invalid="ignore"):
                     protect = (np.hypot(wx, wz) < self.radius + 0.2) & (np.abs(depth - person_depth) < 0.4)
-                protect |= ndimage.binary_dilation(mask, iterations=4)
+                protect |= dilate(mask, 4)
             # near the floor, depth (at the feet: the person's own) must not fill never-seen pixels
             self.background.update(depth, protect, low=self._near_floor(depth, 0.3))
         return Segmentation(mask, points, pixels, self.floor, self.transform.copy(), found)
