@@ -64,7 +64,12 @@ class OracleJoints:
     def __init__(self, truth, depths, *, seed=0, noise=0.016, drop=0.1, swap=0.05):
         self.joint_names = ORACLE_JOINTS
         self.truth = np.asarray(truth, dtype=np.float64)  # (T, J, 3)
-        self._frame = {np.nan_to_num(d, nan=0.0).tobytes(): t for t, d in enumerate(depths)}
+        # the frame by its depth image (as given, or subsampled as a segmenter does for large frames)
+        self._frame = {
+            np.ascontiguousarray(np.nan_to_num(d, nan=0.0)[::step, ::step]).tobytes(): t
+            for t, d in enumerate(depths)
+            for step in (1, 2, 3)
+        }
         self.seed, self.noise, self.drop, self.swap = seed, noise, drop, swap
         names = list(ORACLE_JOINTS)
         self._legs = np.arange(len(names))
@@ -214,7 +219,7 @@ def speed(folder: Path, scale: int, joints_source: str = "none") -> dict:
         seg = segmenter.segment(depth)
         joints = None
         if detector is not None and seg.found:
-            joints = detector.detect(np.nan_to_num(depth, nan=0.0), seg.mask, intrinsics)
+            joints = detector.detect(np.nan_to_num(seg.depth, nan=0.0), seg.mask, seg.intrinsics)
         fitter.fit(seg, intrinsics, depth, joints)
 
     first = time.process_time()

@@ -49,7 +49,8 @@ def frames():
         )
         for d in dofs
     ]
-    return depths, intrinsics, fov
+    joints = forward_kinematics(skeleton, dofs) @ rotation.T + translation  # (T, J, 3) camera frame
+    return depths, intrinsics, fov, (skeleton.names, joints)
 
 
 def _check_outputs(summary, out: Path, n: int):
@@ -78,7 +79,7 @@ def test_oni_end_to_end(frames, tmp_path):
     pytest.importorskip("openni")
     from videomocap.sources.oni import OniWriter
 
-    depths, intrinsics, fov = frames
+    depths, intrinsics, fov, _ = frames
     oni = tmp_path / "take.oni"
     with OniWriter(oni, depth_size=(320, 240), fps=30, fov=fov) as writer:
         for t, depth in enumerate(depths):
@@ -94,7 +95,7 @@ def test_oni_end_to_end(frames, tmp_path):
 
 
 def test_depth_sequence_without_prior(frames, tmp_path):
-    depths, intrinsics, _ = frames
+    depths, intrinsics, _, _ = frames
     folder = tmp_path / "seq"
     (folder / "depth").mkdir(parents=True)
     for t, depth in enumerate(depths):
@@ -127,3 +128,63 @@ def test_colour_source_is_refused(tmp_path):
     with pytest.raises(SourceError, match="no depth"):
         capture_depth(folder, tmp_path / "x.amc", progress=False)
     assert not (tmp_path / "x.amc").exists()
+
+
+class _TrueJoints:
+    """A joint detector handing over the render's true joints (the interface of
+    ``depth_detection.DepthJointDetector``), recording what it was given."""
+
+    def __init__(self, names, joints, depths):
+        self.joint_names = names
+        self._joints = {d.tobytes(): j for d, j in zip(depths, joints, strict=True)}
+        self.calls = []
+
+    def detect(self, depth, mask, intrinsics):
+        from types import SimpleNamespace
+
+        self.calls.append((depth, mask, intrinsics))
+        key = np.where(depth > 0, depth, np.nan).astype(np.float32).tobytes()
+        positions = self._joints[key]
+        return SimpleNamespace(positions=positions, confidence=np.full(len(positions), 0.9))
+
+
+def test_a_joint_detector_steers_the_capture(frames, tmp_path):
+    depths, intrinsics, _, (names, joints) = frames
+    folder = tmp_path / "seq"
+    (folder / "depth").mkdir(parents=True)
+    for t, depth in enumerate(depths):
+        cv2.imwrite(str(folder / "depth" / f"{t:06d}.png"), depth_to_units(depth))
+    intrinsics.to_json(folder / "intrinsics.json", depth_scale_m_per_unit=0.001, invalid_value=0, fps=30.0)
+    # the PNGs hold millimetres: the detector is keyed on what the source reads back
+    from videomocap.sources import open_source
+
+    with open_source(folder) as source:
+        read = [f.depth for f in source]
+    detector = _TrueJoints(names, joints, read)
+    summary = capture_depth(
+        folder, tmp_path / "take.amc", joints=tmp_path / "take.json", use_prior=False, progress=False,
+        joint_detector=detector,
+    )  # fmt: skip
+    assert summary["joint_detector"] == "_TrueJoints" and summary["fitted"] == len(depths)
+    depth, mask, seen = detector.calls[0]
+    # the agreed interface: 0 = no reading (never NaN), the mask of that image, its intrinsics
+    assert np.isfinite(depth).all() and (depth == 0).any() and mask.dtype == bool and mask.shape == depth.shape
+    assert (seen.width, seen.height) == depth.shape[::-1]
+    track = read_joints_json(tmp_path / "take.json")
+    index = [track.joint_names.index(n) for n in ("root", "lfemur", "rfemur", "lhumerus", "rhumerus", "head")]
+    truth = joints[:, [names.index(track.joint_names[i]) for i in index]]
+    error = np.linalg.norm(track.positions[:, index] - truth, axis=-1)
+    assert error.mean() < 0.06, error.mean()
+
+
+def test_no_depth_model_in_the_cli(frames, tmp_path):
+    from videomocap.cli import main
+
+    depths, intrinsics, _, _ = frames
+    folder = tmp_path / "seq"
+    (folder / "depth").mkdir(parents=True)
+    for t, depth in enumerate(depths[:3]):
+        cv2.imwrite(str(folder / "depth" / f"{t:06d}.png"), depth_to_units(depth))
+    intrinsics.to_json(folder / "intrinsics.json", depth_scale_m_per_unit=0.001, invalid_value=0, fps=30.0)
+    assert main(["capture", str(folder), "-o", str(tmp_path / "take.amc"), "--no-depth-model", "--no-prior"]) == 0
+    assert load_amc(tmp_path / "take.amc", load_asf(tmp_path / "take.asf"), fps=30).n_frames > 0

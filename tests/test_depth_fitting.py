@@ -242,3 +242,22 @@ def test_joint_term_jacobian_matches_finite_differences(scene):
     n = 3 * len(bones)  # the joint rows come first
     assert np.abs(numeric[:n]).max() > 1.0  # the term moves with the parameters
     np.testing.assert_allclose(jacobian[:n], numeric[:n], atol=1e-5 * np.abs(numeric[:n]).max())
+
+
+def test_a_large_frame_is_segmented_subsampled(scene):
+    """A 640 x 480 frame (the 320 x 240 one, each pixel doubled) is segmented on every second
+    pixel: the same mask, points and floor as the 320 x 240 frame, and a full-size mask back."""
+    small = scene["intrinsics"]
+    large = CameraIntrinsics(640, 480, 2 * small.fx, 2 * small.fy, 2 * small.cx, 2 * small.cy)
+    a = PersonSegmenter(small, floor_finder=fit_plane_ransac)
+    b = PersonSegmenter(large, floor_finder=fit_plane_ransac)
+    assert b.step == 2 and b.intrinsics == small
+    for depth, _ in scene["frames"][:4]:
+        seg_small = a.segment(depth)
+        seg_large = b.segment(depth.repeat(2, axis=0).repeat(2, axis=1))
+        assert seg_small.found and seg_large.found
+        assert np.array_equal(seg_small.mask, seg_large.mask)
+        np.testing.assert_allclose(seg_small.points, seg_large.points)
+        full = seg_large.full_mask((480, 640))
+        assert full.shape == (480, 640) and full.sum() == 4 * seg_small.mask.sum()
+    np.testing.assert_allclose(a.floor.normal, b.floor.normal)

@@ -250,17 +250,21 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
             keypoints: str | Path | None = None, overlay: str | Path | None = None, use_prior: bool = True,
             live: bool = False, height_m: float = 1.70, fov_deg: float | None = None,
             intrinsics: str | Path | None = None, keypoints_in: str | Path | None = None, detector=None,
-            max_frames: int | None = None, progress: bool = True, **source_options) -> CaptureSummary:
+            max_frames: int | None = None, progress: bool = True, depth_model: bool = True,
+            **source_options) -> CaptureSummary:
     """Capture ``spec`` into ``output_amc`` (ASF at ``asf`` or beside it); see the module docstring.
 
-    Raises ``SourceError`` for a missing source / webcam / keypoint model, ``FormatError`` for
-    bad intrinsics or keypoint files, ``ValueError`` for bad numbers.
+    ``depth_model``: depth inputs use the learned depth joint detector when it is shipped
+    (False: the surface fit alone). Raises ``SourceError`` for a missing source / webcam /
+    keypoint model, ``FormatError`` for bad intrinsics or keypoint files, ``ValueError`` for bad
+    numbers.
     """
     if is_depth_input(spec):
         from videomocap.capture_depth import capture_depth
 
         return capture_depth(spec, output_amc, asf=asf, joints=joints, overlay=overlay, use_prior=use_prior,
-                             live=live, progress=progress, **source_options)
+                             live=live, progress=progress, max_frames=max_frames, depth_model=depth_model,
+                             **source_options)
     if not 0.5 < height_m < 2.6:
         raise ValueError(f"--height-m must be between 0.5 and 2.6, got {height_m}")
     output_amc = Path(output_amc)

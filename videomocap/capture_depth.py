@@ -308,7 +308,7 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
                 if detector is not None and seg.found:
                     before = time.process_time()
                     # the detector's convention: 0 = no reading
-                    joints = detector.detect(np.nan_to_num(frame.depth, nan=0.0), seg.mask, intrinsics)
+                    joints = detector.detect(np.nan_to_num(seg.depth, nan=0.0), seg.mask, seg.intrinsics)
                     out["detect_seconds"] += time.process_time() - before
                 result = fitter.fit(seg, intrinsics, frame.depth, joints)
                 out["fit_seconds"] += time.perf_counter() - tick
@@ -335,7 +335,7 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
                     scale = 2 if intrinsics.width <= 320 else 1
                     yield draw_overlay(
                         frame.depth,
-                        seg.mask,
+                        seg.full_mask(frame.depth.shape),
                         joints,
                         fitter.skeleton,
                         intrinsics,

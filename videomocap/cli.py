@@ -552,6 +552,8 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
                    "'videomocap synth' annotations.json) instead of the keypoint model")
     p.add_argument("--overlay", metavar="OUT.mp4", help="the input with keypoints and the fitted skeleton")
     p.add_argument("--no-prior", action="store_true", help="switch the CMU motion prior off (for comparison)")
+    p.add_argument("--no-depth-model", action="store_true",
+                   help="depth inputs: fit the body surface alone, without the learned depth joint detector")
     p.add_argument("--live", action="store_true", help="causal real-time mode (fixed small lag)")
     p.add_argument("--height-m", type=float, default=1.70, help="performer height in metres (default 1.70)")
     p.add_argument("--fov-deg", type=float, help="horizontal field of view guess (default 60)")
@@ -582,6 +584,8 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
             options["keypoints_in"] = args.keypoints_in
         if args.max_frames:
             options["max_frames"] = args.max_frames
+        if args.no_depth_model:
+            options["depth_model"] = False
         if args.input is None:
             print("videomocap capture: no INPUT, using the default webcam", file=sys.stderr)
         summary = capture(

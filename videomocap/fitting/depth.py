@@ -1051,6 +1051,8 @@ class DepthFitter:
         """
         if joints is not None and self.joint_names is None:
             raise ValueError("fit(joints=...) needs a DepthFitter built with joint_names")
+        if seg.depth is not None:  # a subsampled segmentation: fit on its image
+            depth, intrinsics = seg.depth, seg.intrinsics
         settings = self.settings
         s = self.template
         if not seg.found or len(seg.points) < 100:

@@ -48,7 +48,8 @@ class Segmentation:
     """One frame's person: ``mask (H, W) bool``; ``points (N, 3)`` camera frame metres (the mask's
     valid pixels, row-major); ``pixels (N, 2)`` their ``(u, v)``; ``floor`` or None;
     ``world_from_camera (3, 4)`` ``[R | t]`` with ``x_world = R x_camera + t``; ``found`` False
-    when no person-like region was seen."""
+    when no person-like region was seen. ``depth``, ``intrinsics``: the image the mask belongs
+    to, every ``step``-th pixel of the frame's (a large frame is segmented subsampled)."""
 
     mask: np.ndarray
     points: np.ndarray
@@ -56,6 +57,15 @@ class Segmentation:
     floor: Plane | None
     world_from_camera: np.ndarray
     found: bool
+    depth: np.ndarray | None = None
+    intrinsics: CameraIntrinsics | None = None
+    step: int = 1
+
+    def full_mask(self, shape: tuple[int, int]) -> np.ndarray:
+        """The mask at the frame's own size ``shape (H, W)`` (each pixel repeated ``step`` times)."""
+        if self.step == 1:
+            return self.mask
+        return self.mask.repeat(self.step, axis=0).repeat(self.step, axis=1)[: shape[0], : shape[1]]
 
 
 def pixel_rays(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
@@ -201,7 +211,9 @@ class PersonSegmenter:
     ``floor_finder(points (N, 3)) -> Plane | None`` finds a plane among camera-frame points
     (``fitting.depth.fit_plane_ransac``); None disables floor removal. ``background``: keep a
     background model. ``radius``: metres around the tracked person (horizontally) that belong
-    to them. ``min_points``: the fewest pixels a person may have.
+    to them. ``min_points``: the fewest pixels a person may have. ``max_width``: frames wider
+    than this are segmented (and fitted) on every ``step``-th pixel (640 x 480 at 320 x 240: the
+    fitter uses a few hundred points either way); ``intrinsics`` is then the subsampled image's.
     """
 
     def __init__(
@@ -214,7 +226,20 @@ class PersonSegmenter:
         radius: float = 0.75,
         min_points: int = 150,
         floor_attempts: int = 15,
+        max_width: int | None = 320,
     ):
+        self.step = max(1, -(-intrinsics.width // max_width)) if max_width else 1
+        self.frame_intrinsics = intrinsics
+        if self.step > 1:  # pixel (u, v) of the subsampled image is (step u, step v) of the frame
+            s = self.step
+            intrinsics = CameraIntrinsics(
+                -(-intrinsics.width // s),
+                -(-intrinsics.height // s),
+                intrinsics.fx / s,
+                intrinsics.fy / s,
+                intrinsics.cx / s,
+                intrinsics.cy / s,
+            )
         self.intrinsics = intrinsics
         self.floor_finder = floor_finder
         self.floor: Plane | None = None
@@ -252,6 +277,8 @@ class PersonSegmenter:
     def segment(self, depth: np.ndarray) -> Segmentation:
         """The person in ``depth (H, W)`` float32 metres (NaN = none); updates the tracker."""
         depth = np.asarray(depth, dtype=np.float32)
+        if self.step > 1:
+            depth = np.ascontiguousarray(depth[:: self.step, :: self.step])
         valid = np.isfinite(depth)
         if self.floor is None and self._floor_attempts > 0:
             step = max(1, int(np.sqrt(valid.sum() / 20000.0)))
@@ -299,7 +326,9 @@ class PersonSegmenter:
                 protect |= dilate(mask, 4)
             # near the floor, depth (at the feet: the person's own) must not fill never-seen pixels
             self.background.update(depth, protect, low=self._near_floor(depth, 0.3))
-        return Segmentation(mask, points, pixels, self.floor, self.transform.copy(), found)
+        return Segmentation(
+            mask, points, pixels, self.floor, self.transform.copy(), found, depth, self.intrinsics, self.step
+        )
 
     def _near_floor(self, depth: np.ndarray, height_m: float) -> np.ndarray:
         if self.floor is None:
