@@ -40,12 +40,14 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny matrices: threads onl
 
 import numpy as np  # noqa: E402
 
+from videomocap.atomic import atomic_path  # noqa: E402
 from videomocap.body import KEYPOINT_NAMES, Body, Shape, data_root  # noqa: E402
-from videomocap.capture import LIVE_LAG  # noqa: E402
+from videomocap.capture import LIVE_FLOOR_FRAMES, LIVE_LAG  # noqa: E402
 from videomocap.errors import SourceError  # noqa: E402
 from videomocap.fitting import contacts  # noqa: E402
 from videomocap.fitting.monocular import (  # noqa: E402
     CAMERA_FROM_WORLD,
+    FOOT_POINTS,
     LIVE_SETTINGS,
     SWAP,
     FitSettings,
@@ -189,9 +191,17 @@ def run_offline(case: dict, keypoints: np.ndarray, use_prior: bool, **options) -
     return metrics, seconds
 
 
-def run_live(case: dict, keypoints: np.ndarray, use_prior: bool, settings: FitSettings = LIVE_SETTINGS) -> dict:
+def run_live(
+    case: dict,
+    keypoints: np.ndarray,
+    use_prior: bool,
+    settings: FitSettings = LIVE_SETTINGS,
+    floor_contacts: bool = False,
+) -> dict:
     """Causal: one pass on the template skeleton, the online denoiser (lag 4) when the prior is on.
-    Frames before the first fit hold the first fitted pose (as the live capture writes them)."""
+    Frames before the first fit hold the first fitted pose (as the live capture writes them).
+    ``floor_contacts``: the fitter's causal contact rows once a floor is known (capture keeps
+    them off: on val they cost accuracy, 02_01/02_04/05_12/07_05 MPJPE 73.6 -> 77.2 mm)."""
     from videomocap.fitting import bones
     from videomocap.prior import OnlineDenoiser, load_default
 
@@ -206,12 +216,16 @@ def run_live(case: dict, keypoints: np.ndarray, use_prior: bool, settings: FitSe
         settings,
     )
     denoiser = OnlineDenoiser(skeleton, case["fps"], prior, lag=LIVE_LAG) if prior else None
-    out, latencies, cpu, fitted, started = [], [], [], [], False
+    out, latencies, cpu, fitted, feet, started = [], [], [], [], [], False
     limits = one_blas_thread()
     for t in range(len(keypoints)):
         start, start_cpu = time.perf_counter(), time.process_time()
         r = fitter.fit(keypoints[t])
         fitted.append(r.fitted)
+        if floor_contacts and r.fitted and fitter.floor is None:  # as capture: the floor after LIVE_FLOOR_FRAMES fits
+            feet.append((r.landmarks @ CAMERA_FROM_WORLD)[list(FOOT_POINTS)])
+            if len(feet) >= LIVE_FLOOR_FRAMES:
+                fitter.set_floor(*contacts.estimate_floor(np.asarray(feet)))
         started = started or r.fitted
         if denoiser is not None and started:  # frames before the first fit: no pose (as capture)
             frame = denoiser.push(r.dofs if r.fitted else None, r.joint_confidence)
@@ -370,13 +384,22 @@ def rendered_case(clip: str, seed: int, frames: int) -> dict:
 
 
 def detected_keypoints(video: Path) -> np.ndarray:
-    """The keypoint model on every frame of ``video`` (as ``capture`` runs it): ``(T, 24, 3)``."""
+    """The keypoint model on every frame of ``video`` (as ``capture`` runs it): ``(T, 24, 3)``;
+    cached beside the video under the model's sha256 (a new model is run again)."""
     from videomocap.capture import make_detector
+    from videomocap.detection import MODEL_PATH
+    from videomocap.prior.model import sha256
     from videomocap.sources import open_source
 
+    cache = video.parent / f"keypoints_{sha256(MODEL_PATH)[:16]}.npy"
+    if cache.exists():
+        return np.load(cache)
     detector = make_detector()
     with open_source(video) as source:
-        return np.array([detector(frame.color) for frame in source])
+        keypoints = np.array([detector(frame.color) for frame in source])
+    with atomic_path(cache, suffix=".npy") as tmp:
+        np.save(tmp, keypoints)
+    return keypoints
 
 
 def mean_over(rows: list[dict]) -> dict:

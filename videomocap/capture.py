@@ -473,8 +473,9 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
             if result.fitted:
                 feet.append((result.landmarks @ CAMERA_FROM_WORLD)[list(FOOT_POINTS)])
                 if state["floor"] is None and len(feet) >= LIVE_FLOOR_FRAMES:
+                    # the floor levels the AMC; the fitter's causal contact rows stay off (on the
+                    # val clips of scripts/bench_capture.py they raised MPJPE: 73.6 -> 77.2 mm)
                     state["floor"] = contacts.estimate_floor(np.asarray(feet))
-                    fitter.set_floor(*state["floor"])
             dofs = result.dofs if result.fitted else None
             state["started"] = state.get("started", False) or dofs is not None
             if denoiser is not None and state["started"]:  # (it would start from a zero pose)

@@ -49,16 +49,16 @@ def estimate_floor(foot_points: np.ndarray, up: np.ndarray = UP) -> tuple[np.nda
     return normal, offset
 
 
-def detect_contacts(foot_points: np.ndarray, floor: tuple[np.ndarray, float], fps: float) -> np.ndarray:
+def detect_contacts(foot_points: np.ndarray, floor: tuple[np.ndarray, float], fps: float,
+                    speed: float = CONTACT_SPEED) -> np.ndarray:
     """``(T, F)`` bool: the point is within ``CONTACT_HEIGHT`` of the floor and slower than
-    ``CONTACT_SPEED`` (central differences, NaN frames never in contact)."""
+    ``speed`` m/s (central differences, NaN frames never in contact)."""
     normal, offset = floor
     points = np.asarray(foot_points, dtype=np.float64)
     height = points @ normal + offset
     velocity = np.gradient(points, axis=0) * fps if len(points) > 1 else np.zeros_like(points)
-    speed = np.linalg.norm(velocity, axis=-1)
-    contact = (height < CONTACT_HEIGHT) & (speed < CONTACT_SPEED)
-    return np.where(np.isfinite(height) & np.isfinite(speed), contact, False)
+    contact = (height < CONTACT_HEIGHT) & (np.linalg.norm(velocity, axis=-1) < speed)
+    return np.where(np.isfinite(height) & np.isfinite(velocity).all(axis=-1), contact, False)
 
 
 def contact_anchors(foot_points: np.ndarray, contacts: np.ndarray, floor: tuple[np.ndarray, float],

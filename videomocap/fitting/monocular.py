@@ -71,7 +71,8 @@ class FitSettings:
     (``LIVE_SETTINGS``: fewer, for real time); ``flip_iterations`` per kinematic flip of each
     upper arm and thigh, tried every ``flip_every`` frames, half a period after the restarts
     (all four, or one in turn with ``flip_one_at_a_time``); ``rest_std``
-    radians, a weak pull of the joint angles to the rest pose;
+    radians, a weak pull of the joint angles to the rest pose; ``contact_speed`` m/s below which
+    a low foot point of the smoothed clip counts as standing (offline contacts and foot lock);
     ``lost_error`` median robust error (in ``pixel_std``) that counts as lost.
     """
 
@@ -86,6 +87,7 @@ class FitSettings:
     rest_std: float = 1.5
     upright_std: float = 0.4
     contact_std: float = 0.01
+    contact_speed: float = 0.4
     iterations: int = 5
     search_iterations: int = 20
     search_headings: int = 8
@@ -253,6 +255,7 @@ class MonocularFitter:
         self._x_previous: np.ndarray | None = None
         self._frames_tracked = 0
         self._sweep: dict | None = None  # the heading search in progress (``search_per_frame``)
+        self._previous_feet: dict[int, np.ndarray] = {}
 
     def set_floor(self, normal: np.ndarray, offset: float) -> None:
         self.floor = (np.asarray(normal, dtype=np.float64), float(offset))
@@ -323,7 +326,7 @@ class MonocularFitter:
             self.reset()
         landmarks = self.kinematics.evaluate(dofs, jacobian=False)[0][:_K] @ CAMERA_FROM_WORLD.T
         if contacts is None and fitted:
-            self._track_contacts(landmarks @ CAMERA_FROM_WORLD)
+            self._track_contacts(landmarks @ CAMERA_FROM_WORLD, kp, sigma)
         confidence = np.array([kp[idx, 2].mean() if len(idx) else 0.0 for idx in self._joint_keypoints])
         return FrameFit(dofs, bool(fitted), float(err), swapped, bool(reinit), confidence * fitted, landmarks)
 
@@ -376,20 +379,29 @@ class MonocularFitter:
         return self.A @ self._x
 
     # ------------------------------------------------------------------ contacts (causal)
-    def _track_contacts(self, world_landmarks: np.ndarray) -> None:
-        """Hold a foot point still while it stays low: anchors from this frame for the next."""
+    def _track_contacts(self, world_landmarks: np.ndarray, kp: np.ndarray, sigma: float) -> None:
+        """Hold a foot point still while it stays low: anchors from this frame for the next.
+
+        A point is planted when it is low and slow (``contact_speed`` since the last frame); it
+        is released when it rises, or when its keypoint has moved more than 3 noise sigmas away
+        from the anchor's projection (the held point itself cannot show the foot lifting: the
+        contact rows keep it at the anchor)."""
+        previous, self._previous_feet = self._previous_feet, {k: world_landmarks[k] for k in FOOT_POINTS}
         if self.floor is None:
             return
         normal, offset = self.floor
+        step = self.settings.contact_speed / self.fps
         for k in FOOT_POINTS:
             p = world_landmarks[k]
             height = float(normal @ p + offset)
             anchor = self.contacts.get(k)
-            if height < 0.04 and (anchor is None or np.linalg.norm(p - anchor) < 0.03):
-                if anchor is None:
-                    self.contacts[k] = p - (height) * normal
-            else:
-                self.contacts.pop(k, None)
+            if anchor is not None:
+                seen = kp[k, 2] > 0
+                moved = seen and np.linalg.norm(self._project(anchor[None])[0][0] - kp[k, :2]) > 3.0 * sigma
+                if height >= 0.04 or moved:
+                    self.contacts.pop(k, None)
+            elif height < 0.04 and k in previous and np.linalg.norm(p - previous[k]) < step:
+                self.contacts[k] = p - height * normal
 
     # ------------------------------------------------------------------ the search
     def _search(self, kp: np.ndarray, sigma: float) -> tuple[np.ndarray, float]:
@@ -821,7 +833,7 @@ def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float
     feet[~np.array([r.fitted for r in results])] = np.nan
     floor = contact_model.estimate_floor(feet)
     if contacts and np.isfinite(feet).any():
-        standing = contact_model.detect_contacts(feet, floor, fps)
+        standing = contact_model.detect_contacts(feet, floor, fps, fitter.settings.contact_speed)
         anchors = contact_model.contact_anchors(feet, standing, floor, FOOT_POINTS)
         fitter.set_floor(*floor)
         results = [fitter.refine(r, keypoints[t], anchors[t]) for t, r in enumerate(results)]
@@ -841,7 +853,7 @@ def _lock_feet(fitter: MonocularFitter, camera_dofs: np.ndarray, floor, fps: flo
     from videomocap.fitting import contacts as contact_model
 
     feet = np.array([fitter.kinematics.evaluate(d, jacobian=False)[0][list(FOOT_POINTS)] for d in camera_dofs])
-    standing = contact_model.detect_contacts(feet, floor, fps)
+    standing = contact_model.detect_contacts(feet, floor, fps, fitter.settings.contact_speed)
     shift = contact_model.foot_lock_offsets(feet, standing, floor)
     out = camera_dofs.copy()
     for column in fitter.translation_columns:
