@@ -104,6 +104,9 @@ def truth_joints(folder: Path, names) -> np.ndarray:
     return np.array([[a["joints_3d_camera"][name] for name in names] for a in doc["annotations"]])
 
 
+ORACLE = {"noise": 0.016, "drop": 0.1, "swap": 0.05}  # --oracle-noise/-drop/-swap
+
+
 def make_detector(source: str, folder: Path | None = None, depths=None, truth=None):
     """The joint detector for ``--joints-source`` (None for ``none``)."""
     if source == "none":
@@ -119,9 +122,8 @@ def make_detector(source: str, folder: Path | None = None, depths=None, truth=No
             depths = [f.depth for f in frames]
     if truth is None:
         truth = truth_joints(folder, ORACLE_JOINTS)
-    return OracleJoints(
-        truth, depths, seed=int(hashlib.sha256(str(folder).encode()).hexdigest()[:8], 16) if folder else 0
-    )
+    seed = int(hashlib.sha256(folder.name.encode()).hexdigest()[:8], 16) if folder else 0  # not the path
+    return OracleJoints(truth, depths, seed=seed, **ORACLE)
 
 
 def render(sub: str, trial: str, seed: int) -> Path:
@@ -329,7 +331,11 @@ def main() -> int:
     parser.add_argument("--only", choices=("real", "synthetic"), help="run one part only")
     parser.add_argument("--no-prior-only", action="store_true", help="skip the runs with the prior")
     parser.add_argument("--overlay", type=Path, help="write each capture's overlay mp4 into this folder")
+    parser.add_argument("--oracle-noise", type=float, default=ORACLE["noise"], help="metres per axis")
+    parser.add_argument("--oracle-drop", type=float, default=ORACLE["drop"], help="fraction of joints dropped")
+    parser.add_argument("--oracle-swap", type=float, default=ORACLE["swap"], help="fraction of frames L/R swapped")
     args = parser.parse_args()
+    ORACLE.update(noise=args.oracle_noise, drop=args.oracle_drop, swap=args.oracle_swap)
     if not DATA.exists():
         print(json.dumps({"error": f"no data at {DATA}"}))
         return 1
@@ -338,6 +344,7 @@ def main() -> int:
         "load": os.getloadavg()[0],
         "split": args.split,
         "joints_source": args.joints_source,
+        "oracle": dict(ORACLE) if args.joints_source == "oracle" else None,
         "synthetic": {},
     }
     if args.overlay:

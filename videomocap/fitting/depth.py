@@ -408,6 +408,9 @@ class DepthFitSettings:
     # with joints the surface terms only refine: fewer points and iterations per tracked frame
     joint_points: int = 200
     joint_iterations: int = 3
+    # per-frame joints are noisy: a tighter constant-velocity term while they steer
+    joint_temporal_angle_std: float = 0.05
+    joint_temporal_root_std: float = 0.02
     joint_ik_temporal_scale: float = 4.0
 
 
@@ -915,7 +918,12 @@ class DepthFitter:
         eye = np.eye(P)
         prediction = ctx["prediction"]
         if prediction is not None:
-            std = np.where(self._is_angle, st.temporal_angle_std, st.temporal_root_std) * ctx["temporal_scale"]
+            angle_std, root_std = (
+                (st.joint_temporal_angle_std, st.joint_temporal_root_std)
+                if ctx.get("joints") is not None
+                else (st.temporal_angle_std, st.temporal_root_std)
+            )
+            std = np.where(self._is_angle, angle_std, root_std) * ctx["temporal_scale"]
             rows.append((x[:A] - prediction) / std)
             jacs.append(eye[:A] / std[:, None])
         angles = x[:A]
