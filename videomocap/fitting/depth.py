@@ -16,10 +16,21 @@ Zhang and Chai 2012):
   not lie in front of what the sensor saw along their ray (one-sided), nor project outside the
   person's silhouette (pulled to the nearest silhouette pixel, a distance transform);
 - **temporal**: closeness to the constant-velocity prediction from the previous frames;
+- **observed joints** (optional, a depth joint detector's per-frame ASF bone ends with
+  confidences): the model's bone ends minus the observations, confidence-weighted, Huber;
 - **joint limits**: the ASF limits, as a one-sided quadratic penalty;
 - **pose prior** (optional): any ``pose_term(dofs) -> (residuals, jacobian)`` plugs in
   (``prior_pose_term`` wraps the project's prior); the learned motion prior then smooths the
   whole track (``capture_depth``).
+
+With observed joints the joints set the global configuration and the surface terms refine
+it: a new or lost track starts by inverse kinematics to them (no heading search), each
+tracked frame first takes a few IK iterations on them (a limb far from its joints swings
+there unhindered by the surface terms' local minima), a limb whose left and right the detector
+swapped against the track is swapped back for that frame, and a track that disagrees with
+the detector for ``joint_reinit_frames`` frames in a row starts again from it. Without joints
+a track starts from ``init_headings`` headings and competing hypotheses (front/back and
+left/right stay ambiguous: the weak path).
 
 Bone lengths are fitted too (group scales: spine, neck, head, hips, thighs, shins, feet,
 clavicles, upper arms, forearms; plus the girth) over the first ``calibration_frames`` and
