@@ -34,6 +34,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("VIDEOMOCAP_DATA", REPO.parent / "shared" / "data"))
 CLIPS = [("03", "02", 18), ("17", "03", 10), ("17", "10", 10), ("29", "02", 10), ("29", "03", 10)]
+CLIPS += [("03", "01", 31), ("29", "14", 32), ("29", "22", 33)]  # three more (the first five: earlier sessions')
 VAL_CLIPS = [("07", "05", 21), ("13", "29", 23), ("14", "24", 25), ("02", "05", 26)]
 
 # the oracle's joints: every ASF bone end a depth detector reports
