@@ -163,9 +163,10 @@ def test_a_joint_detector_steers_the_capture(frames, tmp_path):
     detector = _TrueJoints(names, joints, read)
     summary = capture_depth(
         folder, tmp_path / "take.amc", joints=tmp_path / "take.json", use_prior=False, progress=False,
-        joint_detector=detector,
+        joint_detector=detector, overlay=tmp_path / "take.mp4",
     )  # fmt: skip
     assert summary["joint_detector"] == "_TrueJoints" and summary["fitted"] == len(depths)
+    assert summary.outputs["overlay"] and (tmp_path / "take.mp4").stat().st_size > 0
     depth, mask, seen = detector.calls[0]
     # the agreed interface: 0 = no reading (never NaN), the mask of that image, its intrinsics
     assert np.isfinite(depth).all() and (depth == 0).any() and mask.dtype == bool and mask.shape == depth.shape

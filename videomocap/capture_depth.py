@@ -76,9 +76,11 @@ def draw_overlay(
     *,
     scale: int = 1,
     label: str = "",
+    observed: np.ndarray | None = None,
 ) -> np.ndarray:
     """An RGB ``(H*scale, W*scale, 3) uint8`` image: ``depth (H, W)`` metres shaded (near bright),
-    the person ``mask`` tinted, and the skeleton ``joints (J, 3)`` (camera frame) drawn over it."""
+    the person ``mask`` tinted, the skeleton ``joints (J, 3)`` (camera frame) drawn over it, and
+    ``observed (K, 3)`` (a joint detector's confident joints, camera frame) as yellow rings."""
     import cv2
 
     valid = np.isfinite(depth)
@@ -110,6 +112,13 @@ def draw_overlay(
             cv2.line(image, a, b, colour, max(1, scale), cv2.LINE_AA)
         for j in range(len(u)):
             cv2.circle(image, (int(round(u[j])), int(round(v[j]))), max(1, scale), (255, 255, 255), -1, cv2.LINE_AA)
+    if observed is not None and len(observed):
+        z = np.maximum(observed[:, 2], 1e-3)
+        u = (intrinsics.fx * observed[:, 0] / z + intrinsics.cx + 0.5) * scale - 0.5
+        v = (intrinsics.fy * observed[:, 1] / z + intrinsics.cy + 0.5) * scale - 0.5
+        for x, y in zip(u, v, strict=True):
+            if abs(x) < 1e5 and abs(y) < 1e5:
+                cv2.circle(image, (int(round(x)), int(round(y))), 2 * max(1, scale), (255, 230, 0), 1, cv2.LINE_AA)
     if label:
         cv2.putText(
             image,
@@ -311,6 +320,7 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
                     joints = detector.detect(np.nan_to_num(seg.depth, nan=0.0), seg.mask, seg.intrinsics)
                     out["detect_seconds"] += time.process_time() - before
                 result = fitter.fit(seg, intrinsics, frame.depth, joints)
+                joints_seen = joints
                 out["fit_seconds"] += time.perf_counter() - tick
                 out["fit_cpu_seconds"] += time.process_time() - cpu
                 out["records"].append(
@@ -341,6 +351,9 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
                         intrinsics,
                         scale=scale,
                         label=f"frame {frame.index}  {'fit' if result.fitted else 'no fit'}",
+                        observed=None
+                        if joints_seen is None
+                        else joints_seen.positions[np.asarray(joints_seen.confidence) >= 0.3],
                     )
         except KeyboardInterrupt:
             out["interrupted"] = True
