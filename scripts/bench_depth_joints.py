@@ -115,23 +115,15 @@ def bench_real(detector) -> dict:
     }
 
 
-def swapped_index(names: tuple[str, ...]) -> np.ndarray:
-    """The index that exchanges every l*/r* joint with its mirror."""
-    out = []
-    for n in names:
-        m = "r" + n[1:] if n.startswith("l") else ("l" + n[1:] if n.startswith("r") and n != "root" else n)
-        out.append(names.index(m) if m in names else names.index(n))
-    return np.array(out)
-
-
 def summarise(predicted: np.ndarray, truth: np.ndarray, names: tuple[str, ...]) -> dict:
     """Figures for ``predicted, truth (T, J, 3)`` metres (NaN predictions count as misses)."""
+    from videomocap.depth_detection import mirror_index
     from videomocap.metrics import METRIC_JOINTS
 
     errors = np.linalg.norm(predicted - truth, axis=-1)
     errors = np.where(np.isfinite(errors), errors, np.inf)
     metric = [names.index(n) for n in METRIC_JOINTS]
-    swap = swapped_index(names)
+    swap = mirror_index(names)
     swapped = np.linalg.norm(predicted[:, swap] - truth, axis=-1).mean(axis=1)
     finite = np.isfinite(errors).all(axis=1)
     return {
@@ -199,12 +191,12 @@ def bench_val(detector, limit: int) -> dict | None:
     return summarise(np.array(predicted), np.array(truth, dtype=np.float64), names)
 
 
-def bench_speed(model: Path, frames: list, repeats: int) -> dict:
+def bench_speed(model: Path, frames: list, repeats: int, flip_test: bool) -> dict:
     from videomocap.depth_detection import DepthJointDetector, crop_depth, crop_matrix, mask_box
 
     out = {}
     for threads in (1, 2):
-        detector = DepthJointDetector(model, threads=threads)
+        detector = DepthJointDetector(model, threads=threads, flip_test=flip_test)
         depth, mask, intrinsics = frames[len(frames) // 2]
         centre, side = mask_box(mask & (depth > 0), detector.box_scale)
         x, _ = crop_depth(depth, mask, crop_matrix(centre, side, detector.input_size), detector.input_size)
@@ -240,18 +232,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", default=str(REPO / "models" / "depth_joints.onnx"))
     parser.add_argument("--val", type=int, default=500, help="validation frames (0: skip)")
     parser.add_argument("--repeats", type=int, default=200, help="timed runs per thread count")
+    parser.add_argument("--flip-test", action="store_true", help="the detector's flip_test (two passes)")
     args = parser.parse_args(argv)
     from videomocap.depth_detection import DepthJointDetector, file_sha256
 
     model = Path(args.model)
-    detector = DepthJointDetector(model, threads=1)
+    detector = DepthJointDetector(model, threads=1, flip_test=args.flip_test)
     start, cpu = time.perf_counter(), time.process_time()
     test, frames = bench_test(detector)
-    result = {"model": str(model), "sha256": file_sha256(model), "test_heldout_03_17_29": test}
+    result = {
+        "model": str(model),
+        "sha256": file_sha256(model),
+        "flip_test": args.flip_test,
+        "test_heldout_03_17_29": test,
+    }
     if args.val:
         result["val_subject_14"] = bench_val(detector, args.val)
     result["real_utdmhad_vs_kinect_sdk"] = bench_real(detector)
-    result["speed"] = bench_speed(model, frames, args.repeats)
+    result["speed"] = bench_speed(model, frames, args.repeats, args.flip_test)
     result["bench_wall_s"] = round(time.perf_counter() - start, 1)
     result["bench_cpu_s"] = round(time.process_time() - cpu, 1)
     print(json.dumps(result, indent=1))

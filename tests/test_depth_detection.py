@@ -3,6 +3,7 @@ the shipped ONNX model on a frame rendered here (a held-out CMU subject) and on 
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -11,12 +12,15 @@ import pytest
 from videomocap.depth_detection import (
     DEPTH_JOINT_NAMES,
     DEPTH_SCALE_M,
+    MODEL_PATH,
     DepthJointDetector,
+    DepthJoints,
     backproject_joints,
     crop_depth,
     crop_matrix,
     decode_joints,
     mask_box,
+    mirror_index,
 )
 from videomocap.errors import FormatError
 from videomocap.sources.base import CameraIntrinsics
@@ -103,3 +107,86 @@ def test_missing_model_or_sidecar_and_corrupt_model_raise_typed_errors(tmp_path)
     (tmp_path / "broken.json").write_text("{")
     with pytest.raises(FormatError, match="broken.json"):
         DepthJointDetector(model)
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return DepthJointDetector()
+
+
+def test_shipped_model_matches_its_sidecar_and_loads_in_onnxruntime(detector):
+    sidecar = json.loads(MODEL_PATH.with_suffix(".json").read_text())
+    assert sidecar["sha256"] == hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest()
+    assert detector.joint_names == DEPTH_JOINT_NAMES
+    inputs = detector.session.get_inputs()
+    assert [i.name for i in inputs] == ["depth_crop"] and list(inputs[0].shape) == [1, 2, 128, 128]
+    h = 128 // detector.stride
+    logits, offsets = detector.session.run(None, {"depth_crop": np.zeros((1, 2, 128, 128), np.float32)})
+    assert logits.shape == offsets.shape == (1, len(DEPTH_JOINT_NAMES), h, h)
+
+
+@pytest.fixture(scope="module")
+def rendered_frame(cmu_dir):
+    """A Kinect-like frame of held-out subject 03 (never trained on), rendered here."""
+    pytest.importorskip("moderngl")
+    from videomocap.body import Body, Shape
+    from videomocap.skeleton import forward_kinematics, load_amc, load_asf
+    from videomocap.synth import cameras, sample
+    from videomocap.synth.render import Renderer
+
+    skeleton = load_asf(cmu_dir / "03" / "03.asf.gz")
+    motion = load_amc(cmu_dir / "03" / "03_01.amc.gz", skeleton).grounded()
+    body = Body.from_skeleton(skeleton, Shape.random(np.random.default_rng(3)), clothes=("shoes03",))
+    dofs = motion.dofs[200]
+    centre = body.landmarks(dofs).mean(axis=0)
+    rotation, translation = cameras.look_at(centre + [1.2, 0.3, 2.4], centre)  # 2.7 m, from the front-left
+    camera = cameras.Camera(320, 240, KINECT.fx, KINECT.fy, KINECT.cx, KINECT.cy, rotation, translation)
+    depth, _, parts = sample.render_depth(Renderer(), body, dofs, camera, np.random.default_rng(0))
+    depth = np.nan_to_num(depth, nan=0.0)
+    index = [skeleton.index(n) for n in DEPTH_JOINT_NAMES]
+    truth = camera.to_camera(forward_kinematics(skeleton, dofs)[index])
+    return depth, (parts < 254) & (depth > 0), truth
+
+
+def test_detect_on_a_rendered_held_out_frame_is_near_the_truth(detector, rendered_frame):
+    depth, mask, truth = rendered_frame
+    joints = detector.detect(depth, mask, KINECT)
+    assert isinstance(joints, DepthJoints)
+    assert joints.positions.shape == (len(DEPTH_JOINT_NAMES), 3) and joints.positions.dtype == np.float64
+    assert joints.confidence.shape == (len(DEPTH_JOINT_NAMES),)
+    assert np.all((joints.confidence >= 0) & (joints.confidence <= 1))
+    errors = np.linalg.norm(joints.positions - truth, axis=1)
+    # loose bounds that catch a broken model, crop or back-projection (a constant guess is ~0.4 m off)
+    assert errors.mean() < 0.15, errors
+    assert np.median(errors) < 0.12, errors
+    # the mirrored image's detections are not better: left and right are told apart
+    swap = mirror_index(DEPTH_JOINT_NAMES)
+    assert errors.mean() < np.linalg.norm(joints.positions[swap] - truth, axis=1).mean()
+
+
+def test_detect_on_real_kinect_depth_gives_joints_on_the_person(detector, data_dir):
+    from videomocap.sources import open_source
+
+    folder = data_dir / "real" / "depth" / "utdmhad_a13_s1_t1_boxing"
+    with open_source(folder) as frames:
+        frame = next(iter(frames))
+    depth = np.nan_to_num(frame.depth, nan=0.0).astype(np.float32)
+    joints = detector.detect(depth, depth > 0, frame.intrinsics)
+    assert np.isfinite(joints.positions).all()
+    k = frame.intrinsics
+    u = k.fx * joints.positions[:, 0] / joints.positions[:, 2] + k.cx
+    v = k.fy * joints.positions[:, 1] / joints.positions[:, 2] + k.cy
+    rows, cols = np.nonzero(depth > 0)
+    assert np.all((u > cols.min() - 10) & (u < cols.max() + 10) & (v > rows.min() - 10) & (v < rows.max() + 10))
+    person = np.median(depth[depth > 0])
+    assert np.all(np.abs(joints.positions[:, 2] - person) < 0.5)
+    head, toes = DEPTH_JOINT_NAMES.index("head"), DEPTH_JOINT_NAMES.index("ltoes")
+    assert joints.positions[head, 1] < joints.positions[toes, 1] - 1.0  # upright: y is down
+
+
+def test_empty_mask_gives_nan_and_zero_confidence_and_bad_shapes_raise(detector):
+    depth = np.full((240, 320), 2.0, np.float32)
+    joints = detector.detect(depth, np.zeros((240, 320), bool), KINECT)
+    assert np.isnan(joints.positions).all() and np.all(joints.confidence == 0)
+    with pytest.raises(ValueError, match=r"\(240, 320\)"):
+        detector.detect(depth, np.zeros((240, 300), bool), KINECT)

@@ -147,6 +147,15 @@ def backproject_joints(uvz: np.ndarray, matrix: np.ndarray, z_ref: float, intrin
     return np.stack([(u - intrinsics.cx) * z / intrinsics.fx, (v - intrinsics.cy) * z / intrinsics.fy, z], axis=1)
 
 
+def mirror_index(names: tuple[str, ...]) -> np.ndarray:
+    """``(J,)`` the index exchanging every left joint (``l...``) with its right (``r...``) mirror."""
+    out = []
+    for name in names:
+        other = {"l": "r", "r": "l"}.get(name[0], "") + name[1:]
+        out.append(names.index(other) if other in names and name != "root" else names.index(name))
+    return np.array(out)
+
+
 def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
@@ -159,10 +168,11 @@ class DepthJointDetector:
     with ``depth (H, W) float32`` metres (0 = no reading), ``mask (H, W) bool`` the person's
     pixels and ``CameraIntrinsics`` returns ``DepthJoints`` (``joint_names`` order). Raises
     ``FileNotFoundError`` naming a missing model or sidecar, ``FormatError`` naming a model or
-    sidecar that cannot be read, ``ValueError`` for arrays of the wrong shape.
+    sidecar that cannot be read, ``ValueError`` for arrays of the wrong shape. ``flip_test``: also
+    run the mirrored crop (left and right joints exchanged back) and average (two passes).
     """
 
-    def __init__(self, model_path: Path | None = None, threads: int = 1) -> None:
+    def __init__(self, model_path: Path | None = None, threads: int = 1, flip_test: bool = False) -> None:
         import onnxruntime as ort
 
         self.model_path = Path(model_path) if model_path is not None else MODEL_PATH
@@ -195,6 +205,8 @@ class DepthJointDetector:
             self.session = ort.InferenceSession(str(self.model_path), options, providers=["CPUExecutionProvider"])
         except Exception as error:  # onnxruntime raises its own exception types for a bad file
             raise FormatError(self.model_path, None, f"onnxruntime cannot load the model: {error}") from error
+        self.flip_test = bool(flip_test)
+        self._mirror = mirror_index(self.joint_names)
         outputs = [o.name for o in self.session.get_outputs()]
         if outputs != ["heatmaps", "depth_offsets"]:
             raise FormatError(self.model_path, None, f"expected outputs ['heatmaps', 'depth_offsets'], got {outputs}")
@@ -216,4 +228,10 @@ class DepthJointDetector:
         x, z_ref = crop_depth(depth, person, matrix, self.input_size)
         logits, offsets = self.session.run(None, {self.input_name: x[None]})
         uvz, confidence = decode_joints(logits[0], offsets[0], self.stride)
+        if self.flip_test:
+            logits, offsets = self.session.run(None, {self.input_name: np.ascontiguousarray(x[None, :, :, ::-1])})
+            flipped, flipped_confidence = decode_joints(logits[0], offsets[0], self.stride)
+            flipped[:, 0] = self.input_size - 1 - flipped[:, 0]
+            uvz = 0.5 * (uvz + flipped[self._mirror])
+            confidence = 0.5 * (confidence + flipped_confidence[self._mirror])
         return DepthJoints(backproject_joints(uvz, matrix, z_ref, intrinsics), confidence)
