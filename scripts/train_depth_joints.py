@@ -192,10 +192,46 @@ def load_shards(folder: Path, limit: int | None = None) -> dict[str, np.ndarray]
     return {k: np.concatenate(v) for k, v in parts.items()} if parts["depth"] else {}
 
 
-def make_batch(data: dict, index: np.ndarray, rng: np.random.Generator | None) -> tuple[np.ndarray, ...]:
+def real_like(depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Augmentations towards the real Kinect frames of ``real/depth`` (smoother, fuller
+    silhouettes, few holes inside the body): at random, holes inside the person filled from the
+    nearest readings, the silhouette grown by a pixel or two (looser clothes, blockier edges),
+    the person's depth smoothed. ``depth (H, W)`` metres (0 none), ``mask (H, W) bool``."""
+    import cv2
+
+    person = mask & (depth > 0)
+    if not person.any():
+        return depth, mask
+    near = np.where(person, depth, np.float32(np.inf)).astype(np.float32)
+    if rng.uniform() < 0.5:  # fill holes: the nearest (smallest) reading around
+        k = int(rng.choice([3, 5]))
+        closed = cv2.morphologyEx(person.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)).astype(bool)
+        filled = cv2.erode(near, np.ones((k, k), np.uint8))
+        new = closed & ~person & np.isfinite(filled)
+        depth = np.where(new, filled, depth)
+        person = person | new
+        near = np.where(person, depth, np.float32(np.inf)).astype(np.float32)
+    if rng.uniform() < 0.3:  # grow the silhouette
+        k = int(rng.choice([3, 5]))
+        grown = cv2.dilate(person.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+        filled = cv2.erode(near, np.ones((k, k), np.uint8))
+        new = grown & ~person & np.isfinite(filled)
+        depth = np.where(new, filled, depth)
+        person = person | new
+    if rng.uniform() < 0.4:  # smooth the person's depth (normalised, so edges do not bleed)
+        sigma = float(rng.uniform(0.7, 1.5))
+        weight = cv2.GaussianBlur(person.astype(np.float32), (0, 0), sigma)
+        blurred = cv2.GaussianBlur(np.where(person, depth, 0).astype(np.float32), (0, 0), sigma)
+        depth = np.where(person, blurred / np.maximum(weight, 1e-6), depth)
+    return depth.astype(np.float32), person
+
+
+def make_batch(
+    data: dict, index: np.ndarray, rng: np.random.Generator | None, domain: bool = False
+) -> tuple[np.ndarray, ...]:
     """Crops and targets for samples ``index``: ``(x (B, 2, S, S), uv (B, J, 2) crop pixels,
     z (B, J) offset units, matrices (B, 2, 3), z_ref (B,))``. ``rng``: augment (box jitter,
-    segmenter-like mask errors); None: the run-time crop."""
+    segmenter-like mask errors; ``domain``: also ``real_like``); None: the run-time crop."""
     import cv2
 
     from videomocap.depth_detection import BOX_SCALE, DEPTH_SCALE_M, INPUT_SIZE, crop_depth, crop_matrix, mask_box
@@ -216,6 +252,8 @@ def make_batch(data: dict, index: np.ndarray, rng: np.random.Generator | None) -
                 cut = int(rng.uniform(0.0, 0.04) * (rows[-1] - rows[0]))
                 if cut:
                     mask[rows[-1] - cut + 1 :] = False
+            if domain:
+                depth, mask = real_like(depth, mask, rng)
         box = mask_box(mask & (depth > 0), BOX_SCALE)
         if box is None:
             box = (np.array([160.0, 120.0]), 200.0)
@@ -306,12 +344,12 @@ def cmd_train(args: argparse.Namespace) -> int:
                 train = load_shards(Path(args.data) / "train")
                 loaded = n_files
         lr = args.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, elapsed / budget)))
-        if step < 200:
-            lr *= (step + 1) / 200
+        if step < args.warmup:
+            lr *= (step + 1) / args.warmup
         for group in optimiser.param_groups:
             group["lr"] = lr
         index = rng.integers(0, len(train["depth"]), args.batch)
-        x, uv, z, _, _ = make_batch(train, index, rng)
+        x, uv, z, _, _ = make_batch(train, index, rng, domain=args.domain)
         x, uv, z = torch.from_numpy(x), torch.from_numpy(uv), torch.from_numpy(z)
         logits, offsets = net(x)
         target = heatmap_targets(uv, size, size, net.stride, args.sigma)
@@ -465,6 +503,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--eval-every", type=int, default=500)
     t.add_argument("--init", help="start from this checkpoint's weights")
+    t.add_argument("--domain", action="store_true", help="real_like augmentations")
+    t.add_argument("--warmup", type=int, default=200, help="linear learning-rate warm-up steps")
     t.add_argument("--seed", type=int, default=0)
     e = sub.add_parser("export")
     e.add_argument("--run", default=str(REPO / "build" / "depthnet" / "run"))
