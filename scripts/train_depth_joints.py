@@ -392,6 +392,34 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def train_command(config: dict) -> str:
+    """The ``train`` command line that a run's ``config`` records."""
+    flags = []
+    for key, value in config.items():
+        if key in ("command",) or value is None or value is False:
+            continue
+        flags.append(f"--{key.replace('_', '-')}" + ("" if value is True else f" {value}"))
+    return "scripts/train_depth_joints.py train " + " ".join(flags)
+
+
+def init_chain(config: dict) -> list[dict]:
+    """The configs of the runs this one started from (``--init``), oldest first, then its own."""
+    chain = [config]
+    while chain[0].get("init"):
+        parent = Path(chain[0]["init"])
+        found = parent.parent / "config.json" if parent.name == "best.pt" else None
+        if found is None or not found.exists():
+            import torch
+
+            found_config = torch.load(parent, map_location="cpu").get("config")
+            if not found_config:
+                break
+            chain.insert(0, found_config)
+        else:
+            chain.insert(0, json.loads(found.read_text()))
+    return chain
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     """The ``best.pt`` of ``--run`` to ONNX (opset 17) plus its sidecar."""
     import hashlib
@@ -460,18 +488,22 @@ def cmd_export(args: argparse.Namespace) -> int:
             + "; held-out test subjects "
             + " ".join(TEST_SUBJECTS)
             + " never used)",
-            "data_licences": "CMU Graphics Lab Motion Capture Database (mocap.cs.cmu.edu): free for "
-            "research and commercial use, see ../shared/data/cmu/README; body mesh "
-            "assets: see ../shared/data/body/README (MakeHuman assets, CC0 / CC-BY as "
-            "listed there)",
+            "data_licences": "motions: CMU Graphics Lab Motion Capture Database (mocap.cs.cmu.edu): 'free "
+            "for all uses', may be included in commercial products but not resold, acknowledgement "
+            "requested (../shared/data/cmu/README.md); body mesh, proxies and clothes: MakeHuman / MPFB2 "
+            "assets, CC0 1.0 (../shared/data/body/README.md); all training images are synthetic renders "
+            "made here, so the weights carry no research-only restriction",
             "config": config,
             "step": checkpoint.get("step"),
             "val_at_selection": checkpoint.get("val"),
+            "shards": {
+                split: sorted(p.name for p in (Path(config["data"]) / split).glob("shard_*.npz")) for split in SPLITS
+            },
             "commands": [
                 "scripts/train_depth_joints.py render --split val --shards 0:2",
-                "scripts/train_depth_joints.py render --split train --shards 0:40 (and 40:80 alongside)",
-                f"scripts/train_depth_joints.py train --data {config['data']} --minutes {config['minutes']}"
-                f" --run {config['run']}",
+                "scripts/train_depth_joints.py render --split train --shards 0:40 and --shards 40:80 alongside "
+                "(stopped when the shards listed here were done)",
+                *[train_command(c) for c in init_chain(config)],
                 f"scripts/train_depth_joints.py export --run {args.run} --out {args.out}",
             ],
         },
@@ -510,6 +542,7 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--run", default=str(REPO / "build" / "depthnet" / "run"))
     e.add_argument("--out", default=str(REPO / "models" / "depth_joints.onnx"))
     e.add_argument("--figures", help="a bench_depth_joints.py JSON to record in the sidecar")
+    e.add_argument("--note", help="how the run went (stopped early, ...), recorded in the sidecar")
     args = parser.parse_args(argv)
     return {"render": cmd_render, "train": cmd_train, "export": cmd_export}[args.command](args)
 

@@ -162,6 +162,9 @@ def test_detect_on_a_rendered_held_out_frame_is_near_the_truth(detector, rendere
     # the mirrored image's detections are not better: left and right are told apart
     swap = mirror_index(DEPTH_JOINT_NAMES)
     assert errors.mean() < np.linalg.norm(joints.positions[swap] - truth, axis=1).mean()
+    # the flip test (mirrored crop, left and right exchanged back) lands on the same body
+    flipped = DepthJointDetector(flip_test=True).detect(depth, mask, KINECT)
+    assert np.linalg.norm(flipped.positions - truth, axis=1).mean() < 0.15
 
 
 def test_detect_on_real_kinect_depth_gives_joints_on_the_person(detector, data_dir):
