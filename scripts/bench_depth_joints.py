@@ -115,8 +115,12 @@ def bench_real(detector) -> dict:
     }
 
 
-def summarise(predicted: np.ndarray, truth: np.ndarray, names: tuple[str, ...]) -> dict:
-    """Figures for ``predicted, truth (T, J, 3)`` metres (NaN predictions count as misses)."""
+def summarise(
+    predicted: np.ndarray, truth: np.ndarray, names: tuple[str, ...], confidence: np.ndarray | None = None
+) -> dict:
+    """Figures for ``predicted, truth (T, J, 3)`` metres: means over the frames with a detection,
+    ``within_10cm`` over all frames (a frame without a person counts as a miss); with
+    ``confidence (T, J)``, the share of joints and their mean error per confidence bin."""
     from videomocap.depth_detection import mirror_index
     from videomocap.metrics import METRIC_JOINTS
 
@@ -133,10 +137,23 @@ def summarise(predicted: np.ndarray, truth: np.ndarray, names: tuple[str, ...]) 
         "metric17_within_10cm": round(float((errors[:, metric] < 0.1).mean()), 4),
         "all_mean_mm": round(float(1e3 * errors[finite].mean()), 1),
         "all_within_10cm": round(float((errors < 0.1).mean()), 4),
+        "metric17_within_10cm_detected_frames": round(float((errors[finite][:, metric] < 0.1).mean()), 4),
         "median_mm": round(float(1e3 * np.median(errors[finite])), 1),
         "left_right_swap_nearer": round(float((swapped[finite] < errors[finite].mean(axis=1)).mean()), 4),
         "per_joint_mm": {n: round(float(1e3 * errors[finite][:, j].mean()), 1) for j, n in enumerate(names)},
-    }
+    } | ({} if confidence is None else {"by_confidence": by_confidence(errors[finite], confidence[finite])})
+
+
+def by_confidence(errors: np.ndarray, confidence: np.ndarray) -> dict:
+    """Share of joints and mean error (mm) per confidence quarter."""
+    out = {}
+    for lo, hi in ((0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.01)):
+        inside = (confidence >= lo) & (confidence < hi)
+        out[f"{lo:.2f}-{min(hi, 1.0):.2f}"] = {
+            "share": round(float(inside.mean()), 4),
+            "mean_mm": round(float(1e3 * errors[inside].mean()), 1) if inside.any() else None,
+        }
+    return out
 
 
 def bench_test(detector) -> tuple[dict, list]:
@@ -145,12 +162,12 @@ def bench_test(detector) -> tuple[dict, list]:
     from videomocap.sources import open_source
 
     names = detector.joint_names
-    rows, all_pred, all_truth, timing = {}, [], [], []
+    rows, all_pred, all_truth, all_confidence, timing = {}, [], [], [], []
     for sub, trial, seed in CLIPS:
         folder = render(sub, trial, seed)
         doc = json.loads((folder / "annotations.json").read_text())
         truth = np.array([[a["joints_3d_camera"][n] for n in names] for a in doc["annotations"]])
-        predicted = []
+        predicted, confidence = [], []
         with open_source(folder) as frames:
             segmenter = None
             for frame in frames:
@@ -160,14 +177,19 @@ def bench_test(detector) -> tuple[dict, list]:
                 depth = np.nan_to_num(frame.depth, nan=0.0)
                 if not seg.found:
                     predicted.append(np.full((len(names), 3), np.nan))
+                    confidence.append(np.zeros(len(names)))
                     continue
-                predicted.append(detector.detect(depth, seg.mask, frame.intrinsics).positions)
+                joints = detector.detect(depth, seg.mask, frame.intrinsics)
+                predicted.append(joints.positions)
+                confidence.append(joints.confidence)
                 timing.append((depth, seg.mask, frame.intrinsics))
         predicted = np.array(predicted)
         rows[folder.name] = {k: v for k, v in summarise(predicted, truth, names).items() if k != "per_joint_mm"}
         all_pred.append(predicted)
         all_truth.append(truth)
-    return {"clips": rows, **summarise(np.concatenate(all_pred), np.concatenate(all_truth), names)}, timing
+        all_confidence.append(np.array(confidence))
+    total = summarise(np.concatenate(all_pred), np.concatenate(all_truth), names, np.concatenate(all_confidence))
+    return {"clips": rows, **total}, timing
 
 
 def bench_val(detector, limit: int) -> dict | None:
