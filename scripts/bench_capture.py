@@ -461,6 +461,11 @@ def main(argv=None) -> int:
         "keypoints": "synthetic ground truth + corrupt() noise",
         "per_clip": {},
     }
+    if args.detector:
+        from videomocap.detection import MODEL_PATH
+        from videomocap.prior.model import sha256
+
+        report["keypoint_model_sha256"] = sha256(MODEL_PATH)
     rows: dict[str, list[dict]] = {}
     for clip in clips:
         seed = args.seed + int(clip.replace("_", ""))  # a clip's body and camera do not depend on the list

@@ -56,7 +56,12 @@ _FREE = ("head", "lclavicle", "rclavicle", "lhumerus", "rhumerus", "lradius", "r
 
 @dataclass(frozen=True)
 class FitSettings:
-    """The fitter's knobs (defaults set by hand on renders of val-subject clips, ``scripts/bench_capture.py``).
+    """The fitter's knobs. Chosen on ``scripts/bench_capture.py --split val`` (8 clips of train
+    subjects 02/05/07/09, 60 frames each; never on the held-out test subjects): the hand-set
+    weights were checked one at a time there and kept (pose_weight 0.1 / 0.3 / 1.0: PA-MPJPE
+    44.9 / 44.4 / 50.6 mm; temporal_std 0.25, upright_std 1.0: within 0.1 mm); contact_speed
+    0.4 -> 1.0 with foot_lock_sigma 2 lowered foot skating 0.69 -> 0.56 m/s and acceleration
+    error 14.1 -> 13.5 mm at +0.2 mm PA-MPJPE.
 
     ``pixel_std`` keypoint noise as a fraction of the person's height in pixels; ``robust``
     the Cauchy scale in those units; ``min_confidence``, ``min_keypoints`` below which a
@@ -73,6 +78,7 @@ class FitSettings:
     (all four, or one in turn with ``flip_one_at_a_time``); ``rest_std``
     radians, a weak pull of the joint angles to the rest pose; ``contact_speed`` m/s below which
     a low foot point of the smoothed clip counts as standing (offline contacts and foot lock);
+    ``foot_lock_sigma`` frames, a Gaussian smoothing of the foot lock's shifts (0: none);
     ``lost_error`` median robust error (in ``pixel_std``) that counts as lost.
     """
 
@@ -87,7 +93,8 @@ class FitSettings:
     rest_std: float = 1.5
     upright_std: float = 0.4
     contact_std: float = 0.01
-    contact_speed: float = 0.4
+    contact_speed: float = 1.0
+    foot_lock_sigma: float = 2.0
     iterations: int = 5
     search_iterations: int = 20
     search_headings: int = 8
@@ -855,6 +862,10 @@ def _lock_feet(fitter: MonocularFitter, camera_dofs: np.ndarray, floor, fps: flo
     feet = np.array([fitter.kinematics.evaluate(d, jacobian=False)[0][list(FOOT_POINTS)] for d in camera_dofs])
     standing = contact_model.detect_contacts(feet, floor, fps, fitter.settings.contact_speed)
     shift = contact_model.foot_lock_offsets(feet, standing, floor)
+    if fitter.settings.foot_lock_sigma > 0:
+        from scipy.ndimage import gaussian_filter1d
+
+        shift = gaussian_filter1d(shift, fitter.settings.foot_lock_sigma, axis=0, mode="nearest")
     out = camera_dofs.copy()
     for column in fitter.translation_columns:
         out[:, column] += shift[:, "xyz".index(fitter.skeleton.channels[column][1][1])]
