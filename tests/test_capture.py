@@ -33,9 +33,24 @@ FRAMES = 16
 def offline(tmp_path_factory):
     require_data("body")
     out = tmp_path_factory.mktemp("capture")
-    code = main(["capture", str(SAMPLE), "-o", str(out / "walk.amc"), "--keypoints-in", str(KEYPOINTS),
-                 "--joints", str(out / "walk.joints.json"), "--keypoints", str(out / "walk.keypoints.json"),
-                 "--overlay", str(out / "walk.overlay.mp4"), "--max-frames", str(FRAMES)])
+    code = main(
+        [
+            "capture",
+            str(SAMPLE),
+            "-o",
+            str(out / "walk.amc"),
+            "--keypoints-in",
+            str(KEYPOINTS),
+            "--joints",
+            str(out / "walk.joints.json"),
+            "--keypoints",
+            str(out / "walk.keypoints.json"),
+            "--overlay",
+            str(out / "walk.overlay.mp4"),
+            "--max-frames",
+            str(FRAMES),
+        ]
+    )
     assert code == 0
     return out
 
@@ -110,8 +125,15 @@ def test_keypoints_json_round_trip(offline, tmp_path):
 
 def test_live_capture_streams_every_frame(tmp_path):
     require_data("body")
-    summary = capture(SAMPLE, tmp_path / "live.amc", keypoints_in=KEYPOINTS, live=True, max_frames=FRAMES,
-                      joints=tmp_path / "live.json", progress=False)
+    summary = capture(
+        SAMPLE,
+        tmp_path / "live.amc",
+        keypoints_in=KEYPOINTS,
+        live=True,
+        max_frames=FRAMES,
+        joints=tmp_path / "live.json",
+        progress=False,
+    )
     # live, the heading search is spread over the first frames (one hypothesis a frame): those
     # are reported not fitted and hold the first fitted pose in the AMC; every frame after is fitted
     sweep = -(-LIVE_SETTINGS.search_headings // LIVE_SETTINGS.search_per_frame)
@@ -172,7 +194,8 @@ def test_usage_errors_exit_2(tmp_path):
 def test_intrinsics_from_fov_and_file(tmp_path):
     fx, fy, cx, cy = resolve_intrinsics((640, 480), fov_deg=90.0)
     assert fx == pytest.approx(320.0) and (cx, cy) == (319.5, 239.5)
-    (tmp_path / "cam.json").write_text(json.dumps({"width": 320, "height": 240, "fx": 300.0, "fy": 301.0,
-                                                   "cx": 159.5, "cy": 119.5}))
+    (tmp_path / "cam.json").write_text(
+        json.dumps({"width": 320, "height": 240, "fx": 300.0, "fy": 301.0, "cx": 159.5, "cy": 119.5})
+    )
     fx, fy, cx, cy = resolve_intrinsics((640, 480), intrinsics=tmp_path / "cam.json")
     assert (fx, fy, cx, cy) == pytest.approx((600.0, 602.0, 319.5, 239.5))

@@ -138,8 +138,10 @@ def test_left_right_swaps_are_undone_and_missing_points_tolerated(setup):
     # without the relabelling, the same frames fit far worse (the check can fail)
     unrepaired = MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior, settings=replace(LIGHT, repair_swaps=False))
     worse, _ = track(unrepaired, corrupted)
-    assert np.mean([metric_error(skeleton, worse[t], truth[t]) for t in swapped_frames]) > \
-        np.mean([metric_error(skeleton, fitted[t], truth[t]) for t in swapped_frames]) + 0.01
+    assert (
+        np.mean([metric_error(skeleton, worse[t], truth[t]) for t in swapped_frames])
+        > np.mean([metric_error(skeleton, fitted[t], truth[t]) for t in swapped_frames]) + 0.01
+    )
 
 
 def test_too_few_keypoints_is_a_failure_and_the_next_frames_recover(setup):
@@ -263,12 +265,12 @@ def test_live_settings_spread_the_search_and_bound_each_frame(setup):
     keypoints = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1)
     prior = load_default().bind(skeleton)
 
-    def counted(settings, frames=len(keypoints)):
+    def counted(settings, frames=None):
         fitter = MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior, settings=settings)
         evaluate, calls = fitter.kinematics.evaluate, []
         fitter.kinematics.evaluate = lambda *a, **k: calls.append(1) or evaluate(*a, **k)
         per_frame, results = [], []
-        for k in keypoints[:frames]:
+        for k in keypoints[:frames]:  # (None: all)
             before = len(calls)
             results.append(fitter.fit(k))
             per_frame.append(len(calls) - before)

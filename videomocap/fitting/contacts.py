@@ -49,8 +49,9 @@ def estimate_floor(foot_points: np.ndarray, up: np.ndarray = UP) -> tuple[np.nda
     return normal, offset
 
 
-def detect_contacts(foot_points: np.ndarray, floor: tuple[np.ndarray, float], fps: float,
-                    speed: float = CONTACT_SPEED) -> np.ndarray:
+def detect_contacts(
+    foot_points: np.ndarray, floor: tuple[np.ndarray, float], fps: float, speed: float = CONTACT_SPEED
+) -> np.ndarray:
     """``(T, F)`` bool: the point is within ``CONTACT_HEIGHT`` of the floor and slower than
     ``speed`` m/s (central differences, NaN frames never in contact)."""
     normal, offset = floor
@@ -61,8 +62,9 @@ def detect_contacts(foot_points: np.ndarray, floor: tuple[np.ndarray, float], fp
     return np.where(np.isfinite(height) & np.isfinite(velocity).all(axis=-1), contact, False)
 
 
-def contact_anchors(foot_points: np.ndarray, contacts: np.ndarray, floor: tuple[np.ndarray, float],
-                    keypoints: tuple[int, ...]) -> list[dict[int, np.ndarray]]:
+def contact_anchors(
+    foot_points: np.ndarray, contacts: np.ndarray, floor: tuple[np.ndarray, float], keypoints: tuple[int, ...]
+) -> list[dict[int, np.ndarray]]:
     """Per frame ``{keypoint index: anchor (3,)}``: each run of contact frames of a point gets the
     median of its positions, dropped onto the floor."""
     normal, offset = floor

@@ -42,16 +42,30 @@ UP_LEVER = 0.3
 _K = 24  # the keypoints; rows _K, _K + 1 of the kinematics are the root and its up point
 _NAME = {name: k for k, name in enumerate(KEYPOINT_NAMES)}
 # Keypoint index permutation that exchanges every left and right label.
-SWAP = np.array([_NAME[n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")]
-                 for n in KEYPOINT_NAMES])
+SWAP = np.array(
+    [_NAME[n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")] for n in KEYPOINT_NAMES]
+)
 PAIRS = [(k, int(SWAP[k])) for k in range(len(KEYPOINT_NAMES)) if SWAP[k] > k]
 FOOT_POINTS = tuple(_NAME[n] for n in ("left_heel", "left_big_toe", "right_heel", "right_big_toe"))
 TORSO = tuple(_NAME[n] for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip"))
 
 # Tied groups: bones sharing one rotation (the total split evenly between them).
 _TIED = (("lowerback", "upperback", "thorax"), ("lowerneck", "upperneck"))
-_FREE = ("head", "lclavicle", "rclavicle", "lhumerus", "rhumerus", "lradius", "rradius",
-         "lfemur", "rfemur", "ltibia", "rtibia", "lfoot", "rfoot")
+_FREE = (
+    "head",
+    "lclavicle",
+    "rclavicle",
+    "lhumerus",
+    "rhumerus",
+    "lradius",
+    "rradius",
+    "lfemur",
+    "rfemur",
+    "ltibia",
+    "rtibia",
+    "lfoot",
+    "rfoot",
+)
 
 
 @dataclass(frozen=True)
@@ -111,8 +125,15 @@ class FitSettings:
 # Live capture: fewer iterations, a restart every 10th frame and one limb's flip every 5th (never
 # on the same frame), the heading search two hypotheses a frame: about 6 landmark evaluations
 # per frame on average instead of ~70 offline, and at most ~30 on any frame.
-LIVE_SETTINGS = FitSettings(iterations=3, restart_every=10, flip_every=5, flip_iterations=4, flip_one_at_a_time=True,
-                            search_iterations=12, search_per_frame=1)
+LIVE_SETTINGS = FitSettings(
+    iterations=3,
+    restart_every=10,
+    flip_every=5,
+    flip_iterations=4,
+    flip_one_at_a_time=True,
+    search_iterations=12,
+    search_per_frame=1,
+)
 
 
 def one_blas_thread():
@@ -149,8 +170,11 @@ def parameter_map(skeleton: Skeleton) -> np.ndarray:
     for names in _TIED:
         present = [n for n in names if n in skeleton.names]
         for channel in ("rx", "ry", "rz"):
-            members = [skeleton.channels.index((skeleton.index(n), channel)) for n in present
-                       if (skeleton.index(n), channel) in skeleton.channels]
+            members = [
+                skeleton.channels.index((skeleton.index(n), channel))
+                for n in present
+                if (skeleton.index(n), channel) in skeleton.channels
+            ]
             if members:
                 columns.append({m: 1.0 / len(members) for m in members})
     for name in _FREE:
@@ -207,8 +231,14 @@ class MonocularFitter:
     or None (then contacts are off until ``set_floor``).
     """
 
-    def __init__(self, body: Body, intrinsics: tuple[float, float, float, float], fps: float = 30.0,
-                 prior=None, settings: FitSettings | None = None):
+    def __init__(
+        self,
+        body: Body,
+        intrinsics: tuple[float, float, float, float],
+        fps: float = 30.0,
+        prior=None,
+        settings: FitSettings | None = None,
+    ):
         self.body = body
         self.skeleton = body.skeleton
         # two extra points after the keypoints: the root and 30 cm up its own axis (uprightness)
@@ -228,8 +258,9 @@ class MonocularFitter:
         # temporal std per parameter, per frame at this rate
         scale = 30.0 / self.fps
         param_is_translation = np.array([np.any(self.A[self.translation_columns, i]) for i in range(self.n_params)])
-        self._temporal_std = scale * np.where(param_is_translation, self.settings.translation_std,
-                                              self.settings.temporal_std)
+        self._temporal_std = scale * np.where(
+            param_is_translation, self.settings.translation_std, self.settings.temporal_std
+        )
         rest = self.kinematics.evaluate(np.zeros(self.skeleton.n_dofs), jacobian=False)[0]
         self._torso_m = float(np.linalg.norm(rest[list(TORSO[:2])].mean(0) - rest[list(TORSO[2:])].mean(0)))
         self._height_m = float(rest[_NAME["head_top"], 1] - rest[list(FOOT_POINTS), 1].min())
@@ -249,8 +280,9 @@ class MonocularFitter:
         # angles: facing sideways puts CMU's XYZ root at gimbal lock
         order = self.skeleton.root_rotation_order
         self._root_order = order
-        self._root_rotation_params = [int(np.flatnonzero(self.A[self.skeleton.channels.index((0, "r" + a.lower()))])[0])
-                                      for a in order]
+        self._root_rotation_params = [
+            int(np.flatnonzero(self.A[self.skeleton.channels.index((0, "r" + a.lower()))])[0]) for a in order
+        ]
         self.floor: tuple[np.ndarray, float] | None = None
         self.contacts: dict[int, np.ndarray] = {}  # keypoint -> anchor (3,), camera-aligned world
         self.reset()
@@ -302,8 +334,12 @@ class MonocularFitter:
         if reinit and s.search_per_frame:
             found = self._search_step(kp, sigma)
             if found is None:  # the sweep goes on with the next frame
-                return FrameFit(np.full(self.skeleton.n_dofs, np.nan), False, float("inf"),
-                                joint_confidence=np.zeros(self.skeleton.n_joints))
+                return FrameFit(
+                    np.full(self.skeleton.n_dofs, np.nan),
+                    False,
+                    float("inf"),
+                    joint_confidence=np.zeros(self.skeleton.n_joints),
+                )
             x, err = found
         elif reinit:
             x, err = self._search(kp, sigma)
@@ -337,8 +373,9 @@ class MonocularFitter:
         confidence = np.array([kp[idx, 2].mean() if len(idx) else 0.0 for idx in self._joint_keypoints])
         return FrameFit(dofs, bool(fitted), float(err), swapped, bool(reinit), confidence * fitted, landmarks)
 
-    def refine(self, result: FrameFit, keypoints: np.ndarray, contacts: dict[int, np.ndarray],
-               iterations: int = 3) -> FrameFit:
+    def refine(
+        self, result: FrameFit, keypoints: np.ndarray, contacts: dict[int, np.ndarray], iterations: int = 3
+    ) -> FrameFit:
         """``result`` re-solved with the contact rows of ``contacts`` (keypoint -> anchor) and a
         tether to itself: the offline pass that plants standing feet (no search, no flips)."""
         if not result.fitted or not contacts:
@@ -446,8 +483,9 @@ class MonocularFitter:
         self.contacts = {}
         return sweep["best"]
 
-    def _heading_hypothesis(self, kp: np.ndarray, sigma: float, start: np.ndarray, heading: float
-                            ) -> tuple[np.ndarray, float]:
+    def _heading_hypothesis(
+        self, kp: np.ndarray, sigma: float, start: np.ndarray, heading: float
+    ) -> tuple[np.ndarray, float]:
         """The neutral pose at ``start`` facing ``heading``, solved onto the keypoints."""
         s = self.settings
         dofs = self._neutral.copy()
@@ -501,9 +539,17 @@ class MonocularFitter:
         dv = (self.fy / z)[:, None] * jc[:, 1] - (self.fy * p[:, 1] / z**2)[:, None] * jc[:, 2]
         return uv, np.stack([du, dv], axis=1)
 
-    def _solve(self, x0: np.ndarray, kp: np.ndarray, sigma: float, prediction: np.ndarray | None,
-               iterations: int, contacts: dict[int, np.ndarray] | None, robust: float | None = None,
-               checked: bool = True) -> tuple[np.ndarray, float]:
+    def _solve(
+        self,
+        x0: np.ndarray,
+        kp: np.ndarray,
+        sigma: float,
+        prediction: np.ndarray | None,
+        iterations: int,
+        contacts: dict[int, np.ndarray] | None,
+        robust: float | None = None,
+        checked: bool = True,
+    ) -> tuple[np.ndarray, float]:
         """Damped Gauss-Newton from ``x0``; returns ``(x, median robust error)``.
 
         ``checked`` (the search): Levenberg-Marquardt, a step is kept only if it lowers the cost
@@ -524,8 +570,9 @@ class MonocularFitter:
         damping = 1e-3 if checked else 1e-4
         robust_error = float("inf")
         for _ in range(iterations):
-            residual, jacobian, robust_error = self._residuals(x, kp, weights, sigma, prediction, contacts, robust,
-                                                               linear_prior=linear_prior)
+            residual, jacobian, robust_error = self._residuals(
+                x, kp, weights, sigma, prediction, contacts, robust, linear_prior=linear_prior
+            )
             c = float(residual @ residual)
             H = jacobian.T @ jacobian
             g = jacobian.T @ residual
@@ -616,8 +663,16 @@ class MonocularFitter:
 
     def _cost(self, x: np.ndarray, kp: np.ndarray, sigma: float, contacts) -> float:
         """The frame's objective without the temporal term (to compare two solutions)."""
-        r = self._residuals(x, kp, kp[:, 2], sigma, None, self.contacts if contacts is None else contacts,
-                            self.settings.robust, jacobian=False)[0]
+        r = self._residuals(
+            x,
+            kp,
+            kp[:, 2],
+            sigma,
+            None,
+            self.contacts if contacts is None else contacts,
+            self.settings.robust,
+            jacobian=False,
+        )[0]
         return float(r @ r)
 
     def _reprojection_error(self, x: np.ndarray, kp: np.ndarray, sigma: float) -> float:
@@ -628,8 +683,9 @@ class MonocularFitter:
             return float("inf")
         return float(np.median(np.linalg.norm(uv[seen] - kp[seen, :2], axis=1)) / sigma)
 
-    def _residuals(self, x, kp, weights, sigma, prediction, contacts, robust_scale, jacobian: bool = True,
-                   linear_prior=None):
+    def _residuals(
+        self, x, kp, weights, sigma, prediction, contacts, robust_scale, jacobian: bool = True, linear_prior=None
+    ):
         s = self.settings
         dofs = self.A @ x
         world, jac = self.kinematics.evaluate(dofs, jacobian=jacobian)
@@ -725,8 +781,13 @@ class MonocularFitter:
 
 def with_settings(fitter: MonocularFitter, **changes) -> MonocularFitter:
     """A fresh fitter like ``fitter`` with some settings changed (for benchmarks)."""
-    return MonocularFitter(fitter.body, (fitter.fx, fitter.fy, fitter.cx, fitter.cy), fitter.fps,
-                           fitter.prior, replace(fitter.settings, **changes))
+    return MonocularFitter(
+        fitter.body,
+        (fitter.fx, fitter.fy, fitter.cx, fitter.cy),
+        fitter.fps,
+        fitter.prior,
+        replace(fitter.settings, **changes),
+    )
 
 
 # ---------------------------------------------------------------------------------- whole clips
@@ -754,8 +815,9 @@ class ClipFit:
         return forward_kinematics(self.skeleton, self.camera_dofs) @ CAMERA_FROM_WORLD.T
 
 
-def run_fitter(fitter: MonocularFitter, keypoints: np.ndarray, anchors: list[dict] | None = None,
-               progress=None) -> list[FrameFit]:
+def run_fitter(
+    fitter: MonocularFitter, keypoints: np.ndarray, anchors: list[dict] | None = None, progress=None
+) -> list[FrameFit]:
     """``fitter.fit`` over ``keypoints`` ``(T, K, 3)``; ``anchors`` per frame (or causal contacts)."""
     results = []
     for t in range(len(keypoints)):
@@ -775,10 +837,22 @@ def _on_one_blas_thread(function):
 
 
 @_on_one_blas_thread
-def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float], fps: float, *,
-             skeleton: Skeleton | None = None, height_m: float = 1.70, prior=None, use_prior: bool = True,
-             estimate_bones: bool = False, contacts: bool = True, foot_lock: bool = True, smooth: bool = True,
-             settings: FitSettings | None = None, progress=None) -> ClipFit:
+def fit_clip(
+    keypoints: np.ndarray,
+    intrinsics: tuple[float, float, float, float],
+    fps: float,
+    *,
+    skeleton: Skeleton | None = None,
+    height_m: float = 1.70,
+    prior=None,
+    use_prior: bool = True,
+    estimate_bones: bool = False,
+    contacts: bool = True,
+    foot_lock: bool = True,
+    smooth: bool = True,
+    settings: FitSettings | None = None,
+    progress=None,
+) -> ClipFit:
     """Offline fit of a whole clip of keypoints ``(T, K, 3)`` (pixels + confidence).
 
     1. per-frame fit on ``skeleton`` (default: the CMU template at ``height_m``);
@@ -816,6 +890,7 @@ def fit_clip(keypoints: np.ndarray, intrinsics: tuple[float, float, float, float
         skeleton = bones.estimate_lengths(skeleton, keypoints, depth, intrinsics[0], height_m)
         fitter = fitter_for(skeleton)
         results = run_fitter(fitter, keypoints, progress=progress)
+
     def smoothed(results: list[FrameFit]) -> np.ndarray:
         """The clip's dofs ``(T, D)``: the prior's denoiser over it, or gaps filled without it."""
         fitted = np.array([r.fitted for r in results])
