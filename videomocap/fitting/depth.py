@@ -225,6 +225,7 @@ class DepthFitSettings:
     joint_init_iterations: int = 8
     joint_reinit_distance: float = 0.15
     joint_reinit_worst: float = 0.3
+    joint_gate_margin: float | None = 0.1
     joint_reinit_frames: int = 3
     joint_ik_iterations: int = 2
     # with joints the surface terms only refine: fewer points and iterations per tracked frame
@@ -896,7 +897,7 @@ class DepthFitter:
             for hypothesis in self._hypotheses or ():
                 hypothesis.trail.append(missed)
             return missed
-        observed = self._observed_joints(joints, seg.world_from_camera)
+        observed = self._observed_joints(joints, seg, intrinsics, depth)
         ctx = self._context(seg, intrinsics, depth, with_joints=observed is not None)
         ctx["floor"] = seg.floor is not None
         st = self.state
@@ -971,10 +972,13 @@ class DepthFitter:
 
     # -------------------------------------------------------------- observed joints
 
-    def _observed_joints(self, joints, world_from_camera):
+    def _observed_joints(self, joints, seg, intrinsics, depth):
         """``(bones (K,), world positions (K, 3), confidence (K,), slot (K,))`` of the usable
         confident joints of ``joints`` (None when there are none), ``slot`` their position in
-        the joint term's list."""
+        the joint term's list. A joint the depth image contradicts is dropped: one outside the
+        image, or in the free space in front of the person's surface seen at its pixel by more
+        than ``joint_gate_margin`` (a joint is inside the body). (Not one off the silhouette:
+        feet at the removed floor and thin limbs fall off it while right.)"""
         if joints is None or not len(self._joint_use):
             return None
         positions = np.asarray(joints.positions, dtype=np.float64)
@@ -986,9 +990,22 @@ class DepthFitter:
             )
         positions, confidence = positions[self._joint_use], confidence[self._joint_use]
         good = np.isfinite(positions).all(axis=1) & (confidence >= self.settings.joint_min_confidence)
+        margin = self.settings.joint_gate_margin
+        if margin is not None and good.any():
+            z = np.where(good, positions[:, 2], 1.0)
+            u = np.rint(intrinsics.fx * positions[:, 0] / np.maximum(z, 1e-3) + intrinsics.cx)
+            v = np.rint(intrinsics.fy * positions[:, 1] / np.maximum(z, 1e-3) + intrinsics.cy)
+            inside = good & (z > 0.1) & (u >= 0) & (u < intrinsics.width) & (v >= 0) & (v < intrinsics.height)
+            ui = np.clip(np.nan_to_num(u), 0, intrinsics.width - 1).astype(int)
+            vi = np.clip(np.nan_to_num(v), 0, intrinsics.height - 1).astype(int)
+            seen = depth[vi, ui]
+            with np.errstate(invalid="ignore"):
+                # on the person only: a thin limb's joint may project just off it, onto the room
+                in_free_space = seg.mask[vi, ui] & np.isfinite(seen) & (z < seen - margin)
+            good &= inside & ~in_free_space
         if not good.any():
             return None
-        T = world_from_camera
+        T = seg.world_from_camera
         world = positions @ T[:, :3].T + T[:, 3]
         slot = np.flatnonzero(good)
         return self._joint_bones[slot], world[slot], np.clip(confidence[slot], 0.0, 1.0), slot
@@ -1152,7 +1169,8 @@ class DepthFitter:
             st.dofs = dofs
             st.failures = 0
             if calibrate:
-                st.scales, st.girth = x[A:-1].copy(), float(x[-1])
+                # a frame's solve may wander (bad joints, few points): lengths stay human
+                st.scales, st.girth = np.clip(x[A:-1], 0.7, 1.4), float(np.clip(x[-1], 0.7, 1.5))
                 if st.calibrated_frames >= settings.calibration_frames // 3:
                     st.scale_sum = (st.scale_sum if st.scale_sum is not None else 0.0) + st.scales
                     st.girth_sum += st.girth
