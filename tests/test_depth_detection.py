@@ -185,6 +185,9 @@ def test_detect_on_real_kinect_depth_gives_joints_on_the_person(detector, data_d
     assert np.all(np.abs(joints.positions[:, 2] - person) < 0.5)
     head, toes = DEPTH_JOINT_NAMES.index("head"), DEPTH_JOINT_NAMES.index("ltoes")
     assert joints.positions[head, 1] < joints.positions[toes, 1] - 1.0  # upright: y is down
+    # NaN as "no reading" (as sources deliver it) is the same as 0
+    same = detector.detect(np.where(depth > 0, depth, np.nan).astype(np.float32), depth > 0, frame.intrinsics)
+    np.testing.assert_array_equal(same.positions, joints.positions)
 
 
 def test_empty_mask_gives_nan_and_zero_confidence_and_bad_shapes_raise(detector):

@@ -165,7 +165,7 @@ class DepthJointDetector:
 
     ``DepthJointDetector(model_path=None, threads=1)`` loads ``models/depth_joints.onnx`` (or
     ``model_path``) and its sidecar (same name, ``.json``). ``detect(depth, mask, intrinsics)``
-    with ``depth (H, W) float32`` metres (0 = no reading), ``mask (H, W) bool`` the person's
+    with ``depth (H, W) float32`` metres (0 or NaN = no reading), ``mask (H, W) bool`` the person's
     pixels and ``CameraIntrinsics`` returns ``DepthJoints`` (``joint_names`` order). Raises
     ``FileNotFoundError`` naming a missing model or sidecar, ``FormatError`` naming a model or
     sidecar that cannot be read, ``ValueError`` for arrays of the wrong shape. ``flip_test``: also
