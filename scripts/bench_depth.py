@@ -14,7 +14,7 @@
   the synthetic clips at 320 x 240 (the captures above) and of one clip upsampled to 640 x 480.
 
     .venv/bin/python scripts/bench_depth.py [--split test|val] [--joints-source none|oracle|model]
-        [--clips N] [--real N] [--only synthetic|real] [--overlay DIR]
+        [--clips N] [--real N] [--only synthetic|real|speed] [--overlay DIR]
 """
 
 from __future__ import annotations
@@ -329,7 +329,7 @@ def main() -> int:
     parser.add_argument("--joints-source", choices=("none", "oracle", "model"), default="none")
     parser.add_argument("--clips", type=int, default=None, help="first N clips of the split")
     parser.add_argument("--real", type=int, default=12, help="real sequences to run")
-    parser.add_argument("--only", choices=("real", "synthetic"), help="run one part only")
+    parser.add_argument("--only", choices=("real", "synthetic", "speed"), help="run one part only")
     parser.add_argument("--no-prior-only", action="store_true", help="skip the runs with the prior")
     parser.add_argument("--overlay", type=Path, help="write each capture's overlay mp4 into this folder")
     parser.add_argument("--oracle-noise", type=float, default=ORACLE["noise"], help="metres per axis")
@@ -357,6 +357,17 @@ def main() -> int:
         return 0
     clips = CLIPS if args.split == "test" else VAL_CLIPS
     folders = [render(*clip) for clip in clips[: args.clips]]
+    # speed on a clip whose person is in view throughout (03_02's walks behind a box at frame ~44)
+    speed_clip = folders[1] if len(folders) > 1 else folders[0]
+    if args.only == "speed":
+        result["speed"] = {
+            "clip": speed_clip.name,
+            "320x240": speed(speed_clip, 1, args.joints_source),
+            "640x480": speed(speed_clip, 2, args.joints_source),
+        }
+        result["load_end"] = os.getloadavg()[0]
+        print(json.dumps(result, indent=1))
+        return 0
     for use_prior in (False,) if args.no_prior_only else (False, True):
         key = "with_prior" if use_prior else "no_prior"
         per_clip = {}
@@ -376,8 +387,9 @@ def main() -> int:
             "cpu_ms_per_frame": float(np.average([c["cpu_ms_per_frame"] for c in per_clip.values()], weights=frames)),
         }
     result["speed"] = {
-        "320x240": speed(folders[0], 1, args.joints_source),
-        "640x480": speed(folders[0], 2, args.joints_source),
+        "clip": speed_clip.name,
+        "320x240": speed(speed_clip, 1, args.joints_source),
+        "640x480": speed(speed_clip, 2, args.joints_source),
     }
     if args.only != "synthetic":
         result["real"] = real(args.real, args.joints_source, args.overlay)
