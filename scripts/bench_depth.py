@@ -10,8 +10,9 @@
   with seeded 3D noise, drop-outs and left/right swaps: what the tracker does with good joints);
 - real: the Kinect v1 depth of ``real/depth`` (UTD-MHAD): fps, fraction of frames fitted and the
   spread of the frozen bone lengths across sequences of the same subject (mm);
-- speed: the per-frame path (segmentation + joints + fit), wall fps and CPU ms per frame, of
-  the synthetic clips at 320 x 240 (the captures above) and of one clip upsampled to 640 x 480.
+- speed: the per-frame path (segmentation + joints + fit), wall fps and CPU ms per frame: of
+  every capture above (``cpu_ms_per_frame``, all frames) and of the second clip alone at
+  320 x 240 and upsampled to 640 x 480 (``speed``, all frames but the first).
 
     .venv/bin/python scripts/bench_depth.py [--split test|val] [--joints-source none|oracle|model]
         [--clips N] [--real N] [--only synthetic|real|speed] [--overlay DIR]
