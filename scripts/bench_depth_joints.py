@@ -254,7 +254,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", default=str(REPO / "models" / "depth_joints.onnx"))
     parser.add_argument("--val", type=int, default=500, help="validation frames (0: skip)")
     parser.add_argument("--repeats", type=int, default=200, help="timed runs per thread count")
-    parser.add_argument("--flip-test", action="store_true", help="the detector's flip_test (two passes)")
+    parser.add_argument(
+        "--no-flip-test",
+        dest="flip_test",
+        action="store_false",
+        help="one pass (the detector's default flip_test runs the mirrored crop too)",
+    )
     args = parser.parse_args(argv)
     from videomocap.depth_detection import DepthJointDetector, file_sha256
 

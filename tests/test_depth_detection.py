@@ -162,8 +162,8 @@ def test_detect_on_a_rendered_held_out_frame_is_near_the_truth(detector, rendere
     # the mirrored image's detections are not better: left and right are told apart
     swap = mirror_index(DEPTH_JOINT_NAMES)
     assert errors.mean() < np.linalg.norm(joints.positions[swap] - truth, axis=1).mean()
-    # the flip test (mirrored crop, left and right exchanged back) lands on the same body
-    flipped = DepthJointDetector(flip_test=True).detect(depth, mask, KINECT)
+    # without the flip test (one pass, the default runs the mirrored crop too) on the same body
+    flipped = DepthJointDetector(flip_test=False).detect(depth, mask, KINECT)
     assert np.linalg.norm(flipped.positions - truth, axis=1).mean() < 0.15
 
 

@@ -169,10 +169,11 @@ class DepthJointDetector:
     pixels and ``CameraIntrinsics`` returns ``DepthJoints`` (``joint_names`` order). Raises
     ``FileNotFoundError`` naming a missing model or sidecar, ``FormatError`` naming a model or
     sidecar that cannot be read, ``ValueError`` for arrays of the wrong shape. ``flip_test``: also
-    run the mirrored crop (left and right joints exchanged back) and average (two passes).
+    run the mirrored crop (left and right joints exchanged back) and average (two passes; on
+    the validation subject 75.1 -> 70.3 mm mean over all joints, so on by default).
     """
 
-    def __init__(self, model_path: Path | None = None, threads: int = 1, flip_test: bool = False) -> None:
+    def __init__(self, model_path: Path | None = None, threads: int = 1, flip_test: bool = True) -> None:
         import onnxruntime as ort
 
         self.model_path = Path(model_path) if model_path is not None else MODEL_PATH
