@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from videomocap.detection import cpu_session_options
 from videomocap.errors import FormatError
 from videomocap.sources.base import CameraIntrinsics
 
@@ -194,16 +195,10 @@ class DepthJointDetector:
                 raise ValueError("input normalisation differs from this module's")
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
             raise FormatError(sidecar_path, None, f"not a depth joint model sidecar: {error}") from error
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = int(threads)
-        options.inter_op_num_threads = 1
-        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        options.log_severity_level = 3
-        # no busy-waiting threads: on 2 shared cores they starve the rest of the pipeline
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        options.add_session_config_entry("session.inter_op.allow_spinning", "0")
         try:
-            self.session = ort.InferenceSession(str(self.model_path), options, providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(
+                str(self.model_path), cpu_session_options(threads), providers=["CPUExecutionProvider"]
+            )
         except Exception as error:  # onnxruntime raises its own exception types for a bad file
             raise FormatError(self.model_path, None, f"onnxruntime cannot load the model: {error}") from error
         self.flip_test = bool(flip_test)

@@ -1,4 +1,4 @@
-"""The keypoint model at run time (the only module importing onnxruntime).
+"""The keypoint model at run time (onnxruntime; with ``depth_detection`` the only modules importing it).
 
 ``KeypointDetector().detect(rgb, roi=None)`` returns the 24 ``KEYPOINT_NAMES`` of one person as
 ``(24, 3)``: x, y in pixels of ``rgb`` and a confidence in [0, 1]. Without a ``roi`` it first
@@ -169,6 +169,22 @@ def box_from_keypoints(keypoints: np.ndarray, min_confidence: float = 0.2, margi
     return float(x0 - pad), float(y0 - pad), float(x1 + pad), float(y1 + pad)
 
 
+def cpu_session_options(threads: int):
+    """onnxruntime options for a model in the capture loop: ``threads`` intra-op threads, one
+    inter-op, sequential, quiet, and no busy-waiting threads (on 2 shared cores spinning threads
+    starve the video decoder and the fit: measured 2-4x slower)."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = int(threads)
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.log_severity_level = 3
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    options.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    return options
+
+
 class KeypointDetector:
     """The shipped keypoint network in onnxruntime.
 
@@ -190,15 +206,9 @@ class KeypointDetector:
         self.sidecar = read_sidecar(self.model_path)
         if list(self.sidecar["joint_names"]) != list(KEYPOINT_NAMES):
             raise ValueError(f"{self.model_path}: sidecar joint_names differ from KEYPOINT_NAMES")
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = int(threads)
-        options.inter_op_num_threads = 1
-        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        options.log_severity_level = 3
-        # no busy-waiting threads: on 2 shared cores they starve the video decoder (measured 2-4x slower)
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        options.add_session_config_entry("session.inter_op.allow_spinning", "0")
-        self.session = ort.InferenceSession(str(self.model_path), options, providers=["CPUExecutionProvider"])
+        self.session = ort.InferenceSession(
+            str(self.model_path), cpu_session_options(threads), providers=["CPUExecutionProvider"]
+        )
         layout = self.sidecar["input"]
         self.input_name = layout["name"]
         self.input_hw = (int(layout["height"]), int(layout["width"]))

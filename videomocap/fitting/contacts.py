@@ -62,14 +62,10 @@ def detect_contacts(
     return np.where(np.isfinite(height) & np.isfinite(velocity).all(axis=-1), contact, False)
 
 
-def contact_anchors(
-    foot_points: np.ndarray, contacts: np.ndarray, floor: tuple[np.ndarray, float], keypoints: tuple[int, ...]
-) -> list[dict[int, np.ndarray]]:
-    """Per frame ``{keypoint index: anchor (3,)}``: each run of contact frames of a point gets the
-    median of its positions, dropped onto the floor."""
-    normal, offset = floor
+def contact_runs(contacts: np.ndarray, min_frames: int = 2):
+    """``(point, start, end)`` of every run of at least ``min_frames`` consecutive contact frames
+    of each point of ``contacts`` ``(T, F)`` bool (frames ``start .. end - 1``)."""
     T, F = contacts.shape
-    anchors: list[dict[int, np.ndarray]] = [{} for _ in range(T)]
     for f in range(F):
         t = 0
         while t < T:
@@ -79,12 +75,23 @@ def contact_anchors(
             end = t
             while end < T and contacts[end, f]:
                 end += 1
-            if end - t >= 2:
-                anchor = np.median(foot_points[t:end, f], axis=0)
-                anchor = anchor - (anchor @ normal + offset) * normal
-                for u in range(t, end):
-                    anchors[u][keypoints[f]] = anchor
+            if end - t >= min_frames:
+                yield f, t, end
             t = end
+
+
+def contact_anchors(
+    foot_points: np.ndarray, contacts: np.ndarray, floor: tuple[np.ndarray, float], keypoints: tuple[int, ...]
+) -> list[dict[int, np.ndarray]]:
+    """Per frame ``{keypoint index: anchor (3,)}``: each run of contact frames of a point gets the
+    median of its positions, dropped onto the floor."""
+    normal, offset = floor
+    anchors: list[dict[int, np.ndarray]] = [{} for _ in range(contacts.shape[0])]
+    for f, t, end in contact_runs(contacts):
+        anchor = np.median(foot_points[t:end, f], axis=0)
+        anchor = anchor - (anchor @ normal + offset) * normal
+        for u in range(t, end):
+            anchors[u][keypoints[f]] = anchor
     return anchors
 
 
@@ -101,24 +108,14 @@ def foot_lock_offsets(foot_points: np.ndarray, contacts: np.ndarray, floor: tupl
     """
     normal, _ = floor
     points = np.asarray(foot_points, dtype=np.float64)
-    T, F = contacts.shape
+    T = contacts.shape[0]
     total = np.zeros((T, 3))
     count = np.zeros(T)
-    for f in range(F):
-        t = 0
-        while t < T:
-            if not contacts[t, f]:
-                t += 1
-                continue
-            end = t
-            while end < T and contacts[end, f]:
-                end += 1
-            if end - t >= 2:
-                run = points[t:end, f]
-                offset = np.median(run, axis=0) - run
-                total[t:end] += offset - (offset @ normal)[:, None] * normal
-                count[t:end] += 1
-            t = end
+    for f, t, end in contact_runs(contacts):
+        run = points[t:end, f]
+        offset = np.median(run, axis=0) - run
+        total[t:end] += offset - (offset @ normal)[:, None] * normal
+        count[t:end] += 1
     held = count > 0
     out = np.zeros((T, 3))
     if not held.any():
