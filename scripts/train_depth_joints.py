@@ -496,6 +496,7 @@ def cmd_export(args: argparse.Namespace) -> int:
             "config": config,
             "step": checkpoint.get("step"),
             "val_at_selection": checkpoint.get("val"),
+            "note": args.note,
             "shards": {
                 split: sorted(p.name for p in (Path(config["data"]) / split).glob("shard_*.npz")) for split in SPLITS
             },
