@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from videomocap.keypoint_model.network import ShuffleBlock, _conv_bn
+from videomocap.keypoint_model.network import _conv_bn, shuffle_stages
 
 
 class DepthJointNet(nn.Module):
@@ -31,13 +31,7 @@ class DepthJointNet(nn.Module):
         self.stem = nn.Sequential(
             _conv_bn(2, 16, 3, 2), _conv_bn(16, 16, 3, 2, groups=16, relu=False), _conv_bn(16, widths[0], 1)
         )
-        stages, cin = [], widths[0]
-        for cout, n in zip(widths[1:], repeats, strict=True):
-            stages.append(
-                nn.Sequential(ShuffleBlock(cin, cout, 2), *[ShuffleBlock(cout, cout, 1) for _ in range(n - 1)])
-            )
-            cin = cout
-        self.s8, self.s16, self.s32 = stages
+        self.s8, self.s16, self.s32 = shuffle_stages(widths, repeats)
         self.lat = nn.ModuleList([_conv_bn(c, hidden, 1) for c in widths])
         self.mix = nn.ModuleList(
             [

@@ -54,6 +54,16 @@ class ShuffleBlock(nn.Module):
         return _channel_shuffle(out)
 
 
+def shuffle_stages(widths: tuple[int, ...], repeats: tuple[int, ...]) -> list[nn.Sequential]:
+    """ShuffleNetV2 stages after the stem (``widths[0]`` channels in): stage k halves the
+    resolution to ``widths[k + 1]`` channels, then ``repeats[k] - 1`` stride-1 units."""
+    stages, cin = [], widths[0]
+    for cout, n in zip(widths[1:], repeats, strict=True):
+        stages.append(nn.Sequential(ShuffleBlock(cin, cout, 2), *[ShuffleBlock(cout, cout, 1) for _ in range(n - 1)]))
+        cin = cout
+    return stages
+
+
 class KeypointNet(nn.Module):
     """ShuffleNetV2 + SimCC for ``n_keypoints`` at input ``(height, width)`` pixels."""
 
@@ -65,12 +75,8 @@ class KeypointNet(nn.Module):
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
         self.stem = nn.Sequential(_conv_bn(3, widths[0], 3, 2), nn.MaxPool2d(3, 2, 1))
-        stages, cin = [], widths[0]
-        for cout, n in zip(widths[1:], repeats, strict=True):
-            blocks = [ShuffleBlock(cin, cout, 2)] + [ShuffleBlock(cout, cout, 1) for _ in range(n - 1)]
-            stages.append(nn.Sequential(*blocks))
-            cin = cout
-        self.stages = nn.Sequential(*stages)
+        self.stages = nn.Sequential(*shuffle_stages(widths, repeats))
+        cin = widths[-1]
         self.maps_per_keypoint = maps_per_keypoint
         self.to_maps = nn.Conv2d(cin, n_keypoints * maps_per_keypoint, 5, 1, 2)
         cells = ((height + 31) // 32) * ((width + 31) // 32) * maps_per_keypoint
@@ -123,12 +129,7 @@ class HeatmapNet(nn.Module):
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
         self.stem = nn.Sequential(_conv_bn(3, widths[0], 3, 2), nn.MaxPool2d(3, 2, 1))
-        stages, cin = [], widths[0]
-        for cout, n in zip(widths[1:], repeats, strict=True):
-            blocks = [ShuffleBlock(cin, cout, 2)] + [ShuffleBlock(cout, cout, 1) for _ in range(n - 1)]
-            stages.append(nn.Sequential(*blocks))
-            cin = cout
-        self.s8, self.s16, self.s32 = stages
+        self.s8, self.s16, self.s32 = shuffle_stages(widths, repeats)
         self.lat32 = _conv_bn(widths[3], hidden, 1)
         self.lat16 = _conv_bn(widths[2], hidden, 1)
         self.lat8 = _conv_bn(widths[1], hidden, 1)
