@@ -33,27 +33,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 DATA = Path(os.environ.get("VIDEOMOCAP_DATA", REPO.parent / "shared" / "data"))
-# the clips and seeds of scripts/bench_depth.py (CLIPS): held-out subjects only
-CLIPS = [("03", "02", 18), ("17", "03", 10), ("17", "10", 10), ("29", "02", 10), ("29", "03", 10)]
+# the held-out clips, seeds and renders of scripts/bench_depth.py (its first five CLIPS, the ones
+# this benchmark's recorded figures were measured on)
+from bench_depth import CLIPS as BENCH_CLIPS  # noqa: E402 - scripts/ is on sys.path when run as a script
+from bench_depth import render  # noqa: E402
 
-
-def render(sub: str, trial: str, seed: int) -> Path:
-    """The benchmark clip, rendered as ``scripts/bench_depth.py`` does (90 frames, every 4th)."""
-    from videomocap.synth.clip import synthesize_clip
-
-    out = REPO / "build" / "bench_depth" / f"{sub}_{trial}_s{seed}"
-    if not (out / "annotations.json").exists():
-        cmu = DATA / "cmu" / sub
-        synthesize_clip(
-            cmu / f"{sub}.asf.gz",
-            cmu / f"{sub}_{trial}.amc.gz",
-            out,
-            modalities=("depth",),
-            every=4,
-            seed=seed,
-            max_frames=90,
-        )
-    return out
+CLIPS = BENCH_CLIPS[:5]
 
 
 # Kinect SDK joint -> detector joint (ASF bone end) at roughly the same anatomical point
