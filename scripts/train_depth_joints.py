@@ -226,12 +226,41 @@ def real_like(depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> 
     return depth.astype(np.float32), person
 
 
+def occlude(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Part of the person hidden by something nearer (a wall's edge, a table, a box): the
+    segmenter then keeps only the visible rest, so the mask loses a band from one side of the
+    person's box or a block inside it; the joints keep their true place (the net learns to put
+    hidden joints where the visible body implies). ``mask (H, W) bool``."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if not len(rows):
+        return mask
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    h, w = r1 - r0, c1 - c0
+    out = mask.copy()
+    kind = rng.integers(4)
+    if kind == 0:  # a vertical edge (wall, door frame) hiding the left or right of the person
+        cut = int(rng.uniform(0.15, 0.5) * w)
+        if rng.uniform() < 0.5:
+            out[:, c0 : c0 + cut] = False
+        else:
+            out[:, c1 - cut : c1] = False
+    elif kind == 1:  # something low in front (a table, a box, a chair back)
+        out[r1 - int(rng.uniform(0.15, 0.5) * h) : r1] = False
+    else:  # a block inside the box
+        bh, bw = int(rng.uniform(0.15, 0.4) * h), int(rng.uniform(0.2, 0.6) * w)
+        top, left = r0 + int(rng.uniform(0, h - bh)), c0 + int(rng.uniform(0, w - bw))
+        out[top : top + bh, left : left + bw] = False
+    # keep most of the person: an occluder that hides nearly everything teaches nothing
+    return out if out.sum() >= 0.4 * mask.sum() else mask
+
+
 def make_batch(
-    data: dict, index: np.ndarray, rng: np.random.Generator | None, domain: bool = False
+    data: dict, index: np.ndarray, rng: np.random.Generator | None, domain: bool = False, occlusion: float = 0.0
 ) -> tuple[np.ndarray, ...]:
     """Crops and targets for samples ``index``: ``(x (B, 2, S, S), uv (B, J, 2) crop pixels,
     z (B, J) offset units, matrices (B, 2, 3), z_ref (B,))``. ``rng``: augment (box jitter,
-    segmenter-like mask errors; ``domain``: also ``real_like``); None: the run-time crop."""
+    segmenter-like mask errors; ``domain``: also ``real_like``; ``occlusion``: the fraction of
+    samples ``occlude`` hides part of); None: the run-time crop."""
     import cv2
 
     from videomocap.depth_detection import BOX_SCALE, DEPTH_SCALE_M, INPUT_SIZE, crop_depth, crop_matrix, mask_box
@@ -254,6 +283,8 @@ def make_batch(
                     mask[rows[-1] - cut + 1 :] = False
             if domain:
                 depth, mask = real_like(depth, mask, rng)
+            if occlusion and rng.uniform() < occlusion:
+                mask = occlude(mask, rng)
         box = mask_box(mask & (depth > 0), BOX_SCALE)
         if box is None:
             box = (np.array([160.0, 120.0]), 200.0)
@@ -349,7 +380,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         for group in optimiser.param_groups:
             group["lr"] = lr
         index = rng.integers(0, len(train["depth"]), args.batch)
-        x, uv, z, _, _ = make_batch(train, index, rng, domain=args.domain)
+        x, uv, z, _, _ = make_batch(train, index, rng, domain=args.domain, occlusion=args.occlusion)
         x, uv, z = torch.from_numpy(x), torch.from_numpy(uv), torch.from_numpy(z)
         logits, offsets = net(x)
         target = heatmap_targets(uv, size, size, net.stride, args.sigma)
@@ -537,6 +568,7 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--eval-every", type=int, default=500)
     t.add_argument("--init", help="start from this checkpoint's weights")
     t.add_argument("--domain", action="store_true", help="real_like augmentations")
+    t.add_argument("--occlusion", type=float, default=0.0, help="fraction of crops partly hidden (occlude)")
     t.add_argument("--warmup", type=int, default=200, help="linear learning-rate warm-up steps")
     t.add_argument("--seed", type=int, default=0)
     e = sub.add_parser("export")

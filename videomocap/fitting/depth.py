@@ -32,7 +32,10 @@ left/right stay ambiguous: the weak path).
 
 Bone lengths are fitted too (group scales: spine, neck, head, hips, thighs, shins, feet,
 clavicles, upper arms, forearms; plus the girth) over the first ``calibration_frames`` and
-then frozen at their running mean: metric lengths from the depth data.
+then frozen at their running mean: metric lengths from the depth data. While they are fitted
+they are drawn to an anchor (``anchor_std``): the stature's ratio at the start, then per long
+bone group the median of the observed joints' own bone lengths, so that a clip whose first
+seconds fit badly cannot shrink or stretch the performer frame by frame.
 
 open3d is imported only here (``point_cloud``, ``fit_plane_open3d``); the floor RANSAC itself is
 seeded numpy, so a capture is repeatable.
@@ -208,6 +211,10 @@ class DepthFitSettings:
     rest_std: float = 2.0
     spine_rest_std: float = 0.6
     length_std: float = 0.08
+    # the lengths' anchor: the start's stature ratio, then the observed joints' own bone
+    # lengths (median over the calibration frames so far) once ``anchor_min`` frames gave them
+    anchor_std: float = 0.05
+    anchor_min: int = 5
     calibration_frames: int = 45
     fit_lengths: bool = True
     max_failures: int = 5
@@ -265,6 +272,8 @@ class _State:
     scale_sum: np.ndarray | None = None
     girth_sum: float = 0.0
     calibrated_frames: int = 0
+    anchor: np.ndarray | None = None  # group scales the lengths are drawn to while calibrating
+    measured: dict = None  # group -> the observed joints' length ratios, per calibration frame
     failures: int = 0
     frame: int = 0
     score: float = 0.0
@@ -280,6 +289,8 @@ def _copy_state(state: _State) -> _State:
         velocity=None if state.velocity is None else state.velocity.copy(),
         scales=None if state.scales is None else state.scales.copy(),
         scale_sum=None if state.scale_sum is None else np.array(state.scale_sum, dtype=float),
+        anchor=None if state.anchor is None else state.anchor.copy(),
+        measured=None if state.measured is None else {k: list(v) for k, v in state.measured.items()},
     )
 
 
@@ -363,6 +374,7 @@ class DepthFitter:
             self._joint_use = np.zeros(0, dtype=int)
             self._joint_bones = np.zeros(0, dtype=int)
             self._joint_swaps = []
+            self._length_chains = {}
             return
         unknown = [name for name in joint_names if name not in s.names]
         if unknown:
@@ -370,6 +382,7 @@ class DepthFitter:
         use = [k for k, name in enumerate(joint_names) if name in JOINT_TERM_BONES]
         self._joint_use = np.array(use, dtype=int)
         self._joint_bones = np.array([s.index(joint_names[k]) for k in use], dtype=int)
+        self._length_chains = self._chains(set(self._joint_bones.tolist()))
         position = {joint_names[k]: n for n, k in enumerate(use)}
         self._joint_swaps = []
         for group in SWAP_GROUPS:
@@ -381,6 +394,27 @@ class DepthFitter:
                 for a, b in pairs:
                     perm[a], perm[b] = b, a
                 self._joint_swaps.append(perm)
+
+    def _chains(self, observed: set[int]) -> dict[int, list[tuple[int, int, float]]]:
+        """Per length group, the ``(start joint, end joint, template length)`` of the long
+        bones whose both ends are observed: thighs, shins, upper arms, forearms, clavicles
+        (the spine's and neck's short bones bend as a chain, and a detector's few centimetres
+        of noise would swamp each alone: the surface fits those)."""
+        s = self.template
+        chains: dict[int, list[tuple[int, int, float]]] = {}
+        for group, bones in (
+            ("thigh", ("lfemur", "rfemur")),
+            ("shin", ("ltibia", "rtibia")),
+            ("clavicle", ("lclavicle", "rclavicle")),
+            ("upperarm", ("lhumerus", "rhumerus")),
+            ("forearm", ("lradius", "rradius")),
+        ):
+            for name in bones:
+                end = s.index(name)
+                start = int(s.parents[end])
+                if end in observed and start in observed:
+                    chains.setdefault(self.group_names.index(group), []).append((start, end, self.base_lengths[end]))
+        return chains
 
     # -------------------------------------------------------------- lengths
 
@@ -760,6 +794,10 @@ class DepthFitter:
             ref = ctx["scale_reference"]
             rows.append((x[A:] - ref) / st.length_std)
             jacs.append(eye[A:] / st.length_std)
+            anchor = ctx.get("scale_anchor")
+            if anchor is not None:  # a fixed reference: lengths do not drift frame by frame
+                rows.append((x[A:-1] - anchor) / st.anchor_std)
+                jacs.append(eye[A:-1] / st.anchor_std)
             mean = np.mean(x[A:-1])
             rows.append((x[A:-1] - mean) / (2 * st.length_std))
             jm = eye[A:-1] - np.r_[np.zeros(A), np.full(P - A - 1, 1.0 / (P - A - 1)), 0.0][None, :]
@@ -905,6 +943,9 @@ class DepthFitter:
             height = self._stature(ctx) if seg.floor is not None else None
             ratio = float(np.clip(height / self.capsules.stature, 0.85, 1.2)) if height else 1.0
             st.scales = np.full(len(self.group_names), ratio)
+            st.anchor = st.scales.copy()
+        if observed is not None and self.calibrating:
+            self._measure_lengths(observed)
         can_start = observed is not None and len(observed[0]) >= settings.joint_init_min
         if can_start and (st.dofs is None or self._hypotheses):
             # the detector says which way the person faces: no heading search, no hypotheses
@@ -1010,6 +1051,30 @@ class DepthFitter:
         slot = np.flatnonzero(good)
         return self._joint_bones[slot], world[slot], np.clip(confidence[slot], 0.0, 1.0), slot
 
+    def _measure_lengths(self, observed) -> None:
+        """Take the frame's observed bone lengths into the length anchor: per length group with
+        observed chains (``_length_chains``), the distance between a chain's confident ends
+        over the template's length of it; the anchor is each group's median over the
+        calibration frames once ``anchor_min`` frames measured it."""
+        st = self.state
+        if st.measured is None:
+            st.measured = {}
+        bones, world, confidence = observed[:3]
+        at = {int(b): w for b, w, c in zip(bones, world, confidence, strict=True) if c >= 0.5}
+        for group, chains in self._length_chains.items():
+            ratios = [
+                np.linalg.norm(at[end] - at[start]) / length
+                for start, end, length in chains
+                if start in at and end in at
+            ]
+            if ratios:
+                st.measured.setdefault(group, []).append(float(np.mean(ratios)))
+        if st.anchor is None:
+            return
+        for group, values in st.measured.items():
+            if len(values) >= self.settings.anchor_min:
+                st.anchor[group] = float(np.clip(np.median(values), 0.7, 1.4))
+
     def _model_joints(self, x, ctx) -> np.ndarray:
         dofs = ctx["base"].copy()
         dofs[self.active] = x[: len(self.active)]
@@ -1101,6 +1166,7 @@ class DepthFitter:
         st = self.state
         ctx["calibrate"] = self.calibrating
         ctx["scale_reference"] = np.r_[st.scales, st.girth]
+        ctx["scale_anchor"] = st.anchor
         ctx["girth"] = self._girth()
         ctx["lengths"] = self.lengths()
         ctx["extra"] = np.r_[st.scales, st.girth] if ctx["calibrate"] else np.zeros(0)
