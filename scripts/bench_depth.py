@@ -2,8 +2,10 @@
 
 - synthetic: Kinect-like depth renders (``videomocap.synth.clip.synthesize_clip``, fixed seeds,
   cached under ``build/bench_depth``), 90 frames at 30 fps each: ``--split test`` (default) the
-  held-out CMU subjects 03, 17 and 29 (never tuned on), ``--split val`` subjects 07, 09 and 13
-  (for tuning); mean joint error (mm, 17 METRIC_JOINTS, camera frame), % of joints within 10 cm
+  held-out CMU subjects 03, 17 and 29 (never tuned on), ``--split val`` subjects 07, 13, 14 and
+  02 (for tuning), ``--split occluded`` / ``occluded-val`` four clips of each with a box or a
+  pillar between the camera and the person (furniture: a stress test, not a target); mean
+  joint error (mm, 17 METRIC_JOINTS, camera frame), % of joints within 10 cm
   and acceleration error (mm/frame^2), with and without the prior, over the fitted frames;
 - ``--joints-source``: what steers the fit: ``none`` (the surface alone), ``model`` (the learned
   ``DepthJointDetector``, ``models/depth_joints.onnx``) or ``oracle`` (the render's true joints
@@ -14,7 +16,7 @@
   every capture above (``cpu_ms_per_frame``, all frames) and of the second clip alone at
   320 x 240 and upsampled to 640 x 480 (``speed``, all frames but the first).
 
-    .venv/bin/python scripts/bench_depth.py [--split test|val] [--joints-source none|oracle|model]
+    .venv/bin/python scripts/bench_depth.py [--split test|val|occluded|occluded-val] [--joints-source none|oracle|model]
         [--clips N] [--real N] [--only synthetic|real|speed] [--overlay DIR]
 """
 
@@ -37,6 +39,10 @@ DATA = Path(os.environ.get("VIDEOMOCAP_DATA", REPO.parent / "shared" / "data"))
 CLIPS = [("03", "02", 18), ("17", "03", 10), ("17", "10", 10), ("29", "02", 10), ("29", "03", 10)]
 CLIPS += [("03", "01", 31), ("29", "14", 32), ("29", "22", 33)]  # three more (the first five: earlier sessions')
 VAL_CLIPS = [("07", "05", 21), ("13", "29", 23), ("14", "24", 25), ("02", "05", 26)]
+# the same people behind furniture: a box or a pillar between the camera and them
+# (``synthesize_clip(occluder=True)``); held-out subjects, and validation ones for tuning
+OCCLUDED_CLIPS = [("03", "01", 51), ("17", "10", 52), ("29", "14", 53), ("29", "22", 54)]
+OCCLUDED_VAL_CLIPS = [("14", "24", 41), ("07", "05", 42), ("02", "05", 43), ("13", "29", 44)]
 
 # the oracle's joints: every ASF bone end a depth detector reports
 ORACLE_JOINTS = (
@@ -128,10 +134,10 @@ def make_detector(source: str, folder: Path | None = None, depths=None, truth=No
     return OracleJoints(truth, depths, seed=seed, **ORACLE)
 
 
-def render(sub: str, trial: str, seed: int) -> Path:
+def render(sub: str, trial: str, seed: int, occluder: bool = False) -> Path:
     from videomocap.synth.clip import synthesize_clip
 
-    out = REPO / "build" / "bench_depth" / f"{sub}_{trial}_s{seed}"
+    out = REPO / "build" / "bench_depth" / f"{sub}_{trial}_s{seed}{'_occluded' if occluder else ''}"
     if not (out / "annotations.json").exists():
         cmu = DATA / "cmu" / sub
         synthesize_clip(
@@ -142,6 +148,7 @@ def render(sub: str, trial: str, seed: int) -> Path:
             every=4,
             seed=seed,
             max_frames=90,
+            occluder=occluder,
         )
     return out
 
@@ -326,7 +333,7 @@ def real(limit: int, joints_source: str = "none", overlay: Path | None = None) -
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--split", choices=("test", "val"), default="test")
+    parser.add_argument("--split", choices=("test", "val", "occluded", "occluded-val"), default="test")
     parser.add_argument("--joints-source", choices=("none", "oracle", "model"), default="none")
     parser.add_argument("--clips", type=int, default=None, help="first N clips of the split")
     parser.add_argument("--real", type=int, default=12, help="real sequences to run")
@@ -356,8 +363,9 @@ def main() -> int:
         result["load_end"] = os.getloadavg()[0]
         print(json.dumps(result, indent=1))
         return 0
-    clips = CLIPS if args.split == "test" else VAL_CLIPS
-    folders = [render(*clip) for clip in clips[: args.clips]]
+    splits = {"test": CLIPS, "val": VAL_CLIPS, "occluded": OCCLUDED_CLIPS, "occluded-val": OCCLUDED_VAL_CLIPS}
+    clips = splits[args.split]
+    folders = [render(*clip, occluder=args.split.startswith("occluded")) for clip in clips[: args.clips]]
     # speed on a clip whose person is in view throughout (03_02's walks behind a box at frame ~44)
     speed_clip = folders[1] if len(folders) > 1 else folders[0]
     if args.only == "speed":

@@ -293,3 +293,38 @@ def test_observed_bone_lengths_anchor_the_length_fit(scene):
     for group in ("spine", "clavicle", "upperarm"):  # spine: not measured (a bending chain)
         assert anchor[group] == pytest.approx(1.0, abs=1e-6), group
     assert anchor["neck"] == 1.0 and anchor["foot"] == 1.0  # not measured: left as they were
+
+
+def test_a_limb_hidden_by_something_nearer_is_not_pulled_into_the_silhouette(scene):
+    """The silhouette term leaves alone the model points that project onto something nearer
+    than themselves (an occluder): at the pose fitted on the clean frame, hiding the legs behind
+    a near band (a box 1.5 m from the camera) adds silhouette cost only without that rule."""
+    from dataclasses import replace
+
+    errors, fitter = _track_with_joints(scene, lambda t, truth: _Joints(truth, np.full(len(truth), 0.9)))
+    assert errors.mean() < 0.05  # the reference pose is right
+    depth = scene["frames"][-1][0]
+    segmenter = PersonSegmenter(scene["intrinsics"], floor_finder=fit_plane_ransac)
+    clean = segmenter.segment(depth)
+    rows = np.flatnonzero(clean.mask.any(axis=1))
+    cols = np.flatnonzero(clean.mask.any(axis=0))
+    hidden = depth.copy()
+    knee_row = rows[0] + int(0.6 * (rows[-1] - rows[0]))
+    hidden[knee_row:, max(cols[0] - 10, 0) : cols[-1] + 10] = 1.5  # the box's face
+    occluded = PersonSegmenter(scene["intrinsics"], floor_finder=fit_plane_ransac).segment(hidden)
+    assert occluded.found and occluded.mask[knee_row:].sum() == 0
+
+    def cost(seg, image, margin):
+        fitter.settings = replace(fitter.settings, occlusion_margin=margin)
+        fitter._rng = np.random.default_rng(0)  # the same point subsample each time
+        ctx = fitter._context(seg, scene["intrinsics"], image)
+        ctx["floor"] = seg.floor is not None
+        fitter._prepare(ctx)
+        ctx.update(base=fitter.state.dofs.copy(), prediction=None, temporal_scale=1.0)
+        x = np.r_[fitter.state.dofs[fitter.active], ctx["extra"]]
+        residual, _ = fitter._residuals(x, ctx, with_jacobian=False)
+        return float(residual @ residual)
+
+    with_rule, without_rule = cost(occluded, hidden, 0.1), cost(occluded, hidden, 99.0)
+    assert without_rule > with_rule + 20.0, (with_rule, without_rule)
+    assert cost(clean, depth, 0.1) == pytest.approx(cost(clean, depth, 99.0), rel=0.02)  # nothing nearer: no change

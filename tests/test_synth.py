@@ -221,3 +221,62 @@ def test_hair_is_flagged_dark_for_the_depth_sensor(renderer, clip):
     near_head = [PART_NAMES.index(name) for name in ("head", "upperneck", "lowerneck", "thorax", "upperback")]
     assert np.isin(out.parts[out.dark], near_head).all()  # the bob reaches the neck, never the legs
     assert out.dark.sum() > 0.3 * head.sum()  # seen from behind, the head is mostly hair
+
+
+def test_occluder_stands_between_the_camera_and_the_person():
+    """``occluder_triangles``: a closed box (4 sides and a top) on the floor, between the camera
+    and the person: a low box 0.6-1 m in front of them or a 2.5 m pillar 35-60 % of the way from
+    the camera, near the line of sight."""
+    rotation, translation = cameras.look_at(np.array([0.3, 1.2, 3.5]), np.array([0.0, 1.0, 0.0]))
+    camera = cameras.Camera(320, 240, 285.0, 285.0, 159.5, 119.5, rotation, translation, kind="kinect")
+    person = np.array([0.0, 0.0, 0.0])
+    eye = camera.position * [1, 0, 1]
+    distance = np.linalg.norm(eye - person)
+    kinds = set()
+    for seed in range(40):
+        triangles = sample.occluder_triangles(np.random.default_rng(seed), camera, person)
+        assert triangles.shape == (10, 3, 3)
+        corners = triangles.reshape(-1, 3)
+        assert corners[:, 1].min() == pytest.approx(0.0)
+        height = corners[:, 1].max()
+        centre = corners.mean(axis=0) * [1, 0, 1]
+        ahead = (person - eye) / distance
+        along = (centre - eye) @ ahead  # from the camera towards the person
+        lateral = np.linalg.norm((centre - eye) - along * ahead)
+        if height > 2.0:
+            kinds.add("pillar")
+            assert height == pytest.approx(2.5)
+            assert 0.3 * distance < along < 0.65 * distance and lateral < 0.5
+        else:
+            kinds.add("box")
+            assert 0.6 <= height <= 1.0 and distance - 1.05 < along < distance - 0.55 and lateral < 0.7
+    assert kinds == {"box", "pillar"}
+
+
+def test_an_occluded_clip_hides_part_of_the_person(tmp_path, cmu_dir):
+    """``synthesize_clip(occluder=True)`` (``synth --occluder``): the same room and person as without it (the occluder
+    is drawn after them), something nearer in front of the person, joints marked occluded."""
+    from videomocap.synth.clip import synthesize_clip
+
+    asf, amc = cmu_dir / "02" / "02.asf.gz", cmu_dir / "02" / "02_01.amc.gz"
+    docs, depths = [], []
+    for occluder in (False, True):
+        out = tmp_path / f"o{int(occluder)}"
+        if occluder:  # by the CLI
+            flags = ["--modality", "depth", "--every", "40", "--max-frames", "2", "--seed", "41", "--occluder"]
+            assert main(["synth", "--asf", str(asf), "--amc", str(amc), "-o", str(out), *flags]) == 0
+        else:
+            synthesize_clip(asf, amc, out, modalities=("depth",), every=40, max_frames=2, seed=41)
+        docs.append(json.loads((out / "annotations.json").read_text()))
+        images = docs[-1]["images"]
+        depths.append(np.stack([cv2.imread(str(out / i["file_name"]), cv2.IMREAD_UNCHANGED) for i in images]))
+    assert docs[1]["info"]["occluder"] is True and docs[0]["info"]["occluder"] is False
+    assert docs[0]["images"][0]["camera"] == docs[1]["images"][0]["camera"]
+    plain, occluded = depths[0].astype(float), depths[1].astype(float)
+    both = (plain > 0) & (occluded > 0)
+    nearer = both & (occluded < plain - 300)  # mm
+    further = both & (occluded > plain + 300)
+    assert nearer.sum() > 500 and further.sum() < 0.01 * both.sum()
+    hidden = [np.array(a["keypoints"]).reshape(-1, 3)[:, 2] for a in docs[1]["annotations"]]
+    seen = [np.array(a["keypoints"]).reshape(-1, 3)[:, 2] for a in docs[0]["annotations"]]
+    assert sum((h == 1).sum() for h in hidden) > sum((s == 1).sum() for s in seen)

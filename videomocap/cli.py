@@ -341,6 +341,7 @@ def _add_synth(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--height", type=int, default=480, help="colour height (default 480)")
     p.add_argument("--fps", type=float, help="clip frame rate (default: CMU's, from the subject)")
     p.add_argument("--max-frames", type=int, help="stop after this many rendered frames")
+    p.add_argument("--occluder", action="store_true", help="depth: a box or a pillar between the camera and the person")
 
     def run(args: argparse.Namespace) -> int:
         from videomocap.synth.clip import MODALITIES, synthesize_clip
@@ -354,7 +355,7 @@ def _add_synth(subparsers: argparse._SubParsersAction) -> None:
             raise UsageError("--video needs the rgb modality")
         path = synthesize_clip(args.asf, args.amc, args.output, modalities=modalities, every=args.every,
                                seed=args.seed, video=args.video, width=args.width, height=args.height,
-                               fps=args.fps, max_frames=args.max_frames)
+                               fps=args.fps, max_frames=args.max_frames, occluder=args.occluder)
         print(f"wrote {path}")
         return 0
 

@@ -12,7 +12,8 @@ Zhang and Chai 2012):
   capsule (Huber, outliers down-weighted);
 - **free space / silhouette**: points sampled on the camera-facing side of every capsule must
   not lie in front of what the sensor saw along their ray (one-sided), nor project outside the
-  person's silhouette (pulled to the nearest silhouette pixel, a distance transform);
+  person's silhouette (pulled to the nearest silhouette pixel, a distance transform) unless
+  something nearer than them was seen there (an occluder hides them);
 - **temporal**: closeness to the constant-velocity prediction from the previous frames;
 - **observed joints** (optional, a depth joint detector's per-frame ASF bone ends with
   confidences): the model's bone ends minus the observations, confidence-weighted, Huber;
@@ -202,6 +203,7 @@ class DepthFitSettings:
     silhouette_std: float = 0.04
     free_space_std: float = 0.02
     free_space_margin: float = 0.05
+    occlusion_margin: float = 0.1
     samples_per_capsule: int = 4
     surface_samples: int = 250
     temporal_angle_std: float = 0.25
@@ -692,7 +694,13 @@ class DepthFitter:
         ui_c, vi_c = np.clip(ui, 0, intr.width - 1), np.clip(vi, 0, intr.height - 1)
         in_mask = ctx["mask_dilated"][vi_c, ui_c] & inside_image
         observed = ctx["depth"][vi_c, ui_c]
-        sel_sil = np.flatnonzero(inside_image & ~in_mask)
+        with np.errstate(invalid="ignore"):
+            # off the silhouette behind something nearer (a wall's edge, a table; not the floor
+            # under a foot): hidden, not wrong
+            hidden = np.isfinite(observed) & (observed < cam[:, 2] - st.occlusion_margin)
+        if ctx.get("floor"):
+            hidden &= front[:, 1] > st.occlusion_margin
+        sel_sil = np.flatnonzero(inside_image & ~in_mask & ~hidden)
         with np.errstate(invalid="ignore"):
             sel_free = np.flatnonzero(in_mask & np.isfinite(observed) & (cam[:, 2] < observed - st.free_space_margin))
         n_samples = max(len(front), 1)

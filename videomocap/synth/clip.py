@@ -66,12 +66,15 @@ def clip_camera(rng: np.random.Generator, body: Body, motion: Motion, frames: np
 
 def synthesize_clip(asf: str | Path, amc: str | Path, out_dir: str | Path, *, modalities: tuple[str, ...] = ("rgb",),
                     every: int = 1, seed: int = 0, video: bool = False, width: int = 640, height: int = 480,
-                    fps: float | None = None, max_frames: int | None = None, renderer: Renderer | None = None) -> Path:
+                    fps: float | None = None, max_frames: int | None = None, renderer: Renderer | None = None,
+                    occluder: bool = False) -> Path:
     """Render the clip ``amc`` of skeleton ``asf`` (every ``every``-th frame) into ``out_dir``
     and return the path of its ``annotations.json``. One random body (shape, outfit, light) and
     one static camera per clip, drawn from ``seed``: a webcam for colour, a Kinect (320 x 240
     depth, the same pose for colour) when depth is asked for; colour then keeps the depth
-    camera's 4:3 field of view at ``width`` (its height is ``width * 3 / 4``). Raises ``ValueError`` for an
+    camera's 4:3 field of view at ``width`` (its height is ``width * 3 / 4``). ``occluder``: the
+    depth scene also has a box or a pillar between the camera and the person
+    (``sample.occluder_triangles``; its joints then count as occluded). Raises ``ValueError`` for an
     unknown modality, ``FormatError`` for a bad ASF/AMC."""
     unknown = set(modalities) - set(MODALITIES)
     if unknown or not modalities:
@@ -132,6 +135,10 @@ def synthesize_clip(asf: str | Path, amc: str | Path, out_dir: str | Path, *, mo
         if depth_on:
             if scene is None:
                 scene = sample.scene_triangles(rng, depth_camera, transforms[0, :, 3] * [1, 0, 1])
+                if occluder:  # drawn after the room: a clip's room does not change with it
+                    path = body.bone_transforms(motion.dofs[frames])[:, 0, :, 3]  # the root over the clip
+                    scene = np.concatenate([scene, sample.occluder_triangles(
+                        rng, depth_camera, path.mean(axis=0) * [1, 0, 1])])
             result = renderer.render(depth_camera, transforms, look, scene, colour=False, parts=True, dark=True)
             body_depth = np.where(result.parts < 254, result.depth, np.nan)
             reading = kinect_depth(result.depth, depth_camera.fx, rng, dark=result.dark)
@@ -154,7 +161,7 @@ def synthesize_clip(asf: str | Path, amc: str | Path, out_dir: str | Path, *, mo
         write_video(out / "rgb.mp4", video_frames, motion.fps / max(1, int(every)))
     document = {
         "info": {"description": "videomocap synthetic renders", "asf": str(asf), "amc": str(amc), "seed": seed,
-                 "every": int(every), "fps": motion.fps, "modalities": list(modalities),
+                 "every": int(every), "fps": motion.fps, "modalities": list(modalities), "occluder": bool(occluder),
                  "shape": body.shape.__dict__, "hair": body.hair, "clothes": list(body.clothes),
                  "part_names": list(PART_NAMES)},
         "images": images, "annotations": annotations, "categories": [sample.COCO_CATEGORY],

@@ -126,6 +126,35 @@ def scene_triangles(rng: np.random.Generator, camera: Camera, person: np.ndarray
     return np.asarray(triangles)
 
 
+def occluder_triangles(rng: np.random.Generator, camera: Camera, person: np.ndarray) -> np.ndarray:
+    """Something between the camera and the person ``(N, 3, 3)`` metres, for depth renders:
+    a low box 0.6-1 m in front of them (a table, a crate: 0.6-1 m high, hiding the legs) or a
+    tall narrow panel 35-60 % of the way from the camera (a pillar, a door frame's edge: 2.5 m
+    high, 0.3-0.5 m wide, beside the line of sight so that the person passes behind it).
+    ``person (3,)``: where they are on average (its height is ignored; the floor is y = 0)."""
+    eye = camera.position
+    ahead = np.array([person[0] - eye[0], 0.0, person[2] - eye[2]])
+    distance = max(float(np.linalg.norm(ahead)), 1e-6)
+    ahead /= distance
+    side = np.cross(ahead, [0.0, 1.0, 0.0])
+    foot = np.array([person[0], 0.0, person[2]])
+    if rng.uniform() < 0.5:
+        width, height, depth = rng.uniform(0.6, 1.2), rng.uniform(0.6, 1.0), rng.uniform(0.3, 0.6)
+        centre = foot - ahead * min(rng.uniform(0.6, 1.0), 0.5 * distance) + side * rng.normal(0.0, 0.15)
+    else:
+        width, height, depth = rng.uniform(0.3, 0.5), 2.5, rng.uniform(0.2, 0.4)
+        centre = foot - ahead * distance * rng.uniform(0.4, 0.65)
+        centre = centre + side * rng.choice([-1.0, 1.0]) * rng.uniform(0.15, 0.35) * distance / 3.0
+    a, b, up = side * width / 2, ahead * depth / 2, np.array([0.0, height, 0.0])
+    corners = [centre - a - b, centre + a - b, centre + a + b, centre - a + b]  # on the floor
+    quads = [np.array([corners[k], corners[(k + 1) % 4], corners[(k + 1) % 4] + up, corners[k] + up]) for k in range(4)]
+    quads.append(np.array([c + up for c in corners]))  # the top
+    triangles = []
+    for q in quads:
+        triangles += [q[[0, 1, 2]], q[[0, 2, 3]]]
+    return np.asarray(triangles)
+
+
 def render_colour(renderer: Renderer, body: Body, dofs: np.ndarray, camera: Camera, rng: np.random.Generator,
                   appearance: Appearance | None = None, *, occluders: bool = True, degrade: bool = True,
                   jpeg: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
