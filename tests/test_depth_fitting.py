@@ -328,3 +328,30 @@ def test_a_limb_hidden_by_something_nearer_is_not_pulled_into_the_silhouette(sce
     with_rule, without_rule = cost(occluded, hidden, 0.1), cost(occluded, hidden, 99.0)
     assert without_rule > with_rule + 20.0, (with_rule, without_rule)
     assert cost(clean, depth, 0.1) == pytest.approx(cost(clean, depth, 99.0), rel=0.02)  # nothing nearer: no change
+
+
+def test_lengths_frozen_before_calibration_ends_are_the_mean_not_the_last_frame(scene):
+    """A clip shorter than the calibration window (or a person soon hidden): the frozen lengths
+    are the mean of the per-frame fitted lengths after the window's first third, not the last
+    frame's (which may have seen only part of the person)."""
+    from dataclasses import replace
+
+    from videomocap.fitting.depth import DepthFitSettings
+
+    skeleton = scene["skeleton"]
+    segmenter = PersonSegmenter(scene["intrinsics"], floor_finder=fit_plane_ransac)
+    settings = replace(DepthFitSettings(), calibration_frames=12)  # more than the scene's 10 frames
+    fitter = DepthFitter(skeleton, body=scene["body"], joint_names=skeleton.names, settings=settings)
+    per_frame = []
+    for (depth, _), truth in zip(scene["frames"], scene["joints"], strict=True):
+        joints = _Joints(truth, np.full(len(truth), 0.9))
+        result = fitter.fit(segmenter.segment(depth), scene["intrinsics"], depth, joints)
+        assert result.fitted
+        per_frame.append(fitter.lengths().copy())  # the lengths this frame was fitted with
+    assert fitter.calibrating
+    fitter.state.scales = fitter.state.scales * 0.8  # as if the last frame had shrunk them
+    frozen = fitter.freeze_lengths()
+    expected = np.mean(per_frame[12 // 3 :], axis=0)
+    np.testing.assert_allclose(frozen, expected, rtol=1e-9)
+    assert not fitter.calibrating
+    np.testing.assert_allclose(fitter.skeleton.lengths, expected, rtol=1e-9)

@@ -199,6 +199,8 @@ def capture_depth(
     finally:
         source.close()
     records, interrupted, intrinsics = frames["records"], frames["interrupted"], frames["intrinsics"]
+    # the performer's lengths: frozen at the end of calibration, or now (a clip too short for it)
+    fitter.freeze_lengths()
     skeleton = fitter.skeleton
     n = len(records)
     dofs = np.array([r["dofs"] for r in records]) if n else np.zeros((0, base.n_dofs))

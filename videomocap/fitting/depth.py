@@ -456,8 +456,16 @@ class DepthFitter:
         return self.template.with_lengths(self.lengths())
 
     def freeze_lengths(self) -> np.ndarray:
-        """Stop fitting lengths now (their running mean from here on); returns them ``(J,)``."""
-        self._fixed_lengths = self.lengths()
+        """Stop fitting lengths now (their running mean from here on); returns them ``(J,)``.
+        Before ``calibration_frames`` fitted frames (a short clip, a person soon hidden) the mean
+        is over the calibrated frames after the first third of the calibration window, as at its
+        end, not the last frame's (which may have seen only part of the person)."""
+        st = self.state
+        if self._fixed_lengths is None and self.calibrating and st.scale_sum is not None:
+            n = st.calibrated_frames - self.settings.calibration_frames // 3
+            self._fixed_lengths = self.lengths(st.scale_sum / max(n, 1))
+        else:
+            self._fixed_lengths = self.lengths()
         return self._fixed_lengths
 
     # -------------------------------------------------------------- model evaluation
