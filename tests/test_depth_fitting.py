@@ -355,3 +355,25 @@ def test_lengths_frozen_before_calibration_ends_are_the_mean_not_the_last_frame(
     np.testing.assert_allclose(frozen, expected, rtol=1e-9)
     assert not fitter.calibrating
     np.testing.assert_allclose(fitter.skeleton.lengths, expected, rtol=1e-9)
+
+
+def test_the_wall_seen_between_the_legs_is_background_from_the_second_frame():
+    """A person 0.6 m in front of a wall (inside the person's cylinder): on the first frame the
+    wall seen between their legs is a separate component that nothing yet says is not theirs;
+    from the second frame the wall plane found around them marks it background, the person kept."""
+    k = CameraIntrinsics(320, 240, 285.0, 285.0, 159.5, 119.5)
+    depth = np.full((240, 320), 3.6, np.float32)  # the wall
+    person = np.zeros((240, 320), bool)
+    person[40:120, 140:181] = True  # torso
+    person[120:240, 140:156] = True  # legs, to the bottom of the image (no floor here)
+    person[120:240, 165:181] = True
+    depth[person] = 3.0
+    gap = np.zeros_like(person)
+    gap[128:238, 158:163] = True  # the wall between the legs, away from the depth edges
+    segmenter = PersonSegmenter(k, floor_finder=fit_plane_ransac)
+    first = segmenter.segment(depth)
+    assert first.found and first.mask[gap].mean() > 0.9  # the case: taken for the person at first
+    second = segmenter.segment(depth)
+    assert second.found
+    assert second.mask[gap].mean() < 0.05
+    assert (second.mask & person).sum() / (second.mask | person).sum() > 0.9

@@ -9,7 +9,9 @@ world-from-camera transform). Per frame:
    among the lower points, accepted only when its normal is within 35 degrees of the camera's
    up (-y); points within ``floor_tolerance`` of it are removed;
 3. background: per-pixel depth of what was seen outside the tracked person (a static camera),
-   updated every frame; pixels within ``background_tolerance`` of it are removed;
+   updated every frame, and where the person has always been the depth of the wall planes
+   found around them on their first frame; pixels within ``background_tolerance`` of it are
+   removed;
 4. connected components of the rest, cut at depth jumps, and the person: the human-sized
    component nearest the image centre on the first frame, then every component mostly inside a
    vertical cylinder around the tracked person.
@@ -152,7 +154,9 @@ class BackgroundModel:
     ``update(depth, person)`` learns from pixels outside ``person`` (a further surface replaces a
     nearer one: something moved away); ``is_background(depth)`` marks pixels within
     ``tolerance + 0.01 z`` metres of a known background depth, never-seen pixels taking the
-    depth of a source pixel at most ``fill_pixels`` away.
+    depth of a source pixel at most ``fill_pixels`` away, else that of a wall plane seen around
+    them (``walls``, set by the segmenter): the wall a person uncovers, or sees between their
+    legs, is background from the start.
     """
 
     def __init__(self, shape: tuple[int, int], tolerance: float = 0.06, fill_pixels: float = 6.0):
@@ -164,6 +168,8 @@ class BackgroundModel:
         self.refill = 10
         self._updates = 0
         self.source = np.zeros(shape, dtype=bool)  # pixels whose depth may fill never-seen ones
+        # the depth of the room's walls (planes) where they were seen around; NaN elsewhere
+        self.walls: np.ndarray | None = None
 
     def filled(self) -> np.ndarray:
         """The background with never-seen pixels (where the person has always been) given the
@@ -183,6 +189,8 @@ class BackgroundModel:
                 # behind the person
                 near = (rows - grid_rows) ** 2 + (cols - grid_cols) ** 2 <= self.fill_pixels**2
                 self._filled = np.where(near, self.depth[rows, cols], np.nan).astype(np.float32)
+            if self.walls is not None:  # further in: the wall plane the person stands before
+                self._filled = np.where(np.isfinite(self._filled), self._filled, self.walls)
         return np.where(np.isfinite(self.depth), self.depth, self._filled)
 
     def is_background(self, depth: np.ndarray) -> np.ndarray:
@@ -313,6 +321,9 @@ class PersonSegmenter:
         if found:
             world = points @ self.transform[:, :3].T + self.transform[:, 3]
             self.centre = np.median(world, axis=0)
+        if found and self.background is not None and self.background.walls is None and self.floor_finder is not None:
+            self.background.walls = self._wall_depth(depth, mask)
+            self.background._filled = None  # refill with them
         if self.background is not None:
             # never learn the space around the person: a person standing still stays foreground
             protect = np.ones_like(mask)
@@ -329,6 +340,42 @@ class PersonSegmenter:
         return Segmentation(
             mask, points, pixels, self.floor, self.transform.copy(), found, depth, self.intrinsics, self.step
         )
+
+    def _wall_depth(self, depth: np.ndarray, person: np.ndarray, walls: int = 3) -> np.ndarray:
+        """``(H, W)`` the depth of the room's walls, NaN elsewhere: up to ``walls`` vertical planes
+        (normal within 20 degrees of horizontal) found by ``floor_finder`` among the frame's
+        points off the person and the floor, each holding at least 15 % of them; each wall's
+        depth is given inside the convex hull of its inlier pixels only (a plane extended past
+        what was seen, e.g. a side wall's across the room, says nothing)."""
+        out = np.full(depth.shape, np.nan, np.float32)
+        off = np.isfinite(depth) & ~dilate(person, 3) & ~self._near_floor(depth, self.floor_tolerance)
+        step = max(1, int(np.sqrt(off.sum() / 8000.0)))
+        sub = np.zeros_like(off)
+        sub[::step, ::step] = off[::step, ::step]
+        points, pixels = backproject(depth, self.intrinsics, sub)
+        total = len(points)
+        up = self.transform[1, :3]  # the world's up in the camera frame
+        fx, fy = pixel_rays(self.intrinsics)
+        for _ in range(walls):
+            if len(points) < max(200, 0.15 * total):
+                break
+            plane = self.floor_finder(points)
+            if plane is None:
+                break
+            inlier = np.abs(plane.distance(points)) < 0.03
+            if inlier.sum() < 0.15 * total:
+                break
+            if abs(plane.normal @ up) < np.sin(np.radians(20.0)):
+                hull = cv2.convexHull(pixels[inlier].astype(np.int32))
+                region = np.zeros(depth.shape, np.uint8)
+                cv2.fillConvexPoly(region, hull, 1)
+                n, d = plane.normal, plane.offset
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    z = -d / (n[0] * fx[None, :] + n[1] * fy[:, None] + n[2])
+                use = region.astype(bool) & np.isnan(out) & (z > 0)
+                out[use] = z[use]
+            points, pixels = points[~inlier], pixels[~inlier]
+        return out
 
     def _near_floor(self, depth: np.ndarray, height_m: float) -> np.ndarray:
         if self.floor is None:
