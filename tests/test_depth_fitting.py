@@ -377,3 +377,23 @@ def test_the_wall_seen_between_the_legs_is_background_from_the_second_frame():
     assert second.found
     assert second.mask[gap].mean() < 0.05
     assert (second.mask & person).sum() / (second.mask | person).sum() > 0.9
+
+
+def test_a_detector_facing_the_wrong_way_is_read_mirrored(scene):
+    """A detector that labels the person's left as right in every frame (front and back
+    confused, the typical failure on real depth): the start by IK tries the labels and their
+    mirror and keeps the mirror (the knees and elbows bend the right way), so the track is right
+    and stays so; with correct labels it keeps them."""
+    skeleton = scene["skeleton"]
+    names = skeleton.names
+    other = {n: {"l": "r", "r": "l"}.get(n[0], "") + n[1:] for n in names}
+    mirror = [names.index(other[n]) if other[n] in names else i for i, n in enumerate(names)]
+
+    def mirrored(t, truth):
+        return _Joints(truth[mirror], np.full(len(truth), 0.9))
+
+    errors, fitter = _track_with_joints(scene, mirrored)
+    assert fitter.state.mirrored
+    assert errors.max() < 0.08, errors
+    errors, fitter = _track_with_joints(scene, lambda t, truth: _Joints(truth, np.full(len(truth), 0.9)))
+    assert not fitter.state.mirrored and errors.max() < 0.08

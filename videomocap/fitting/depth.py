@@ -23,7 +23,10 @@ Zhang and Chai 2012):
   whole track (``capture_depth``).
 
 With observed joints the joints set the global configuration and the surface terms refine
-it: a new or lost track starts by inverse kinematics to them (no heading search), each
+it: a new or lost track starts by inverse kinematics to them (no heading search; tried with
+the detector's labels and with their mirror, since depth barely tells front from back: the
+clearly cheaper start wins, else the one facing the camera, and the track keeps reading the
+detector that way), each
 tracked frame first takes a few IK iterations on them (a limb far from its joints swings
 there unhindered by the surface terms' local minima), a limb whose left and right the detector
 swapped against the track is swapped back for that frame, and a track that disagrees with
@@ -237,6 +240,10 @@ class DepthFitSettings:
     joint_gate_margin: float | None = 0.1
     joint_reinit_frames: int = 3
     joint_ik_iterations: int = 2
+    # a start by IK tries the detector's labels and their mirror (the person facing the other
+    # way: depth alone barely tells front from back); the clearly cheaper one wins, else the one
+    # facing the camera (as the Kinect SDK assumes): ``facing_margin`` relative cost
+    facing_margin: float = 0.1
     # with joints the surface terms only refine: fewer points and iterations per tracked frame
     joint_points: int = 200
     joint_iterations: int = 3
@@ -280,6 +287,7 @@ class _State:
     frame: int = 0
     score: float = 0.0
     disagreement: int = 0  # frames in a row the track and the observed joints disagree
+    mirrored: bool = False  # the track reads the detector's left and right exchanged
     reinitialised: int = 0  # starts again from the observed joints
     trail: list = None  # FitResults of this hypothesis while hypotheses compete
 
@@ -377,6 +385,7 @@ class DepthFitter:
             self._joint_bones = np.zeros(0, dtype=int)
             self._joint_swaps = []
             self._length_chains = {}
+            self._mirror_slot = np.zeros(0, dtype=int)
             return
         unknown = [name for name in joint_names if name not in s.names]
         if unknown:
@@ -384,6 +393,13 @@ class DepthFitter:
         use = [k for k, name in enumerate(joint_names) if name in JOINT_TERM_BONES]
         self._joint_use = np.array(use, dtype=int)
         self._joint_bones = np.array([s.index(joint_names[k]) for k in use], dtype=int)
+        slot_of = {int(b): n for n, b in enumerate(self._joint_bones)}
+        mirror = {"l": "r", "r": "l"}
+        self._mirror_slot = np.array(
+            [slot_of.get(s.index(mirror[name[0]] + name[1:]), n) if name[0] in mirror and
+             mirror[name[0]] + name[1:] in s.names else n
+             for n, name in ((n, s.names[b]) for n, b in enumerate(self._joint_bones))]
+        )  # fmt: skip
         self._length_chains = self._chains(set(self._joint_bones.tolist()))
         position = {joint_names[k]: n for n, k in enumerate(use)}
         self._joint_swaps = []
@@ -951,7 +967,8 @@ class DepthFitter:
             for hypothesis in self._hypotheses or ():
                 hypothesis.trail.append(missed)
             return missed
-        observed = self._observed_joints(joints, seg, intrinsics, depth)
+        raw = self._observed_joints(joints, seg, intrinsics, depth)
+        observed = self._mirrored(raw) if raw is not None and self.state.mirrored else raw
         ctx = self._context(seg, intrinsics, depth, with_joints=observed is not None)
         ctx["floor"] = seg.floor is not None
         st = self.state
@@ -968,8 +985,7 @@ class DepthFitter:
             if self._hypotheses:
                 self._hypotheses = None
             self._prepare(ctx)
-            ctx["joints"] = observed
-            x, cost, rms = self._initialise_from_joints(ctx)
+            x, cost, rms = self._start_from_joints(ctx, raw)
             st.disagreement = 0
             return self._update(ctx, x, rms)
         if st.dofs is None:
@@ -1020,8 +1036,7 @@ class DepthFitter:
         disagree = swapped or median > settings.joint_reinit_distance or worst > settings.joint_reinit_worst
         st.disagreement = st.disagreement + 1 if disagree else 0
         if can_start and st.disagreement >= settings.joint_reinit_frames:
-            ctx["joints"] = observed  # the detector's own labels
-            x, cost, rms = self._initialise_from_joints(ctx)
+            x, cost, rms = self._start_from_joints(ctx, raw)  # the detector's own labels, or their mirror
             st.disagreement = 0
             st.reinitialised += 1
             st.dofs = None  # a new start: no velocity across it
@@ -1132,6 +1147,48 @@ class DepthFitter:
         distance = np.linalg.norm(self._model_joints(x, ctx)[bones] - world, axis=1)
         sure = distance[confidence >= 0.5]
         return float(np.median(distance)), float(sure.max()) if len(sure) else 0.0
+
+    def _mirrored(self, observed):
+        """``observed`` with every left and right joint exchanged (the person facing the other way)."""
+        bones, world, confidence, slot = observed
+        mirrored = self._mirror_slot[slot]
+        return self._joint_bones[mirrored], world, confidence, mirrored
+
+    def _faces_camera(self, x, ctx) -> bool:
+        """Does the pose ``x`` face the camera (its forward, left hip to right hip crossed with up,
+        towards the camera, horizontally)?"""
+        s = self.template
+        p = self._model_joints(x, ctx)
+        left = p[s.index("lhipjoint")] - p[s.index("rhipjoint")]
+        forward = np.cross(left, [0.0, 1.0, 0.0])
+        to_camera = ctx["camera_world"] - p[0]
+        return bool(forward[0] * to_camera[0] + forward[2] * to_camera[2] > 0)
+
+    def _start_from_joints(self, ctx, raw):
+        """A start by IK (``_initialise_from_joints``) from the detector's labels and from their
+        mirror: the one whose cost is lower by more than ``facing_margin`` (a knee or an elbow
+        bent the wrong way, the surface behind), else the one facing the camera. Sets
+        ``state.mirrored`` and ``ctx`` to the winner's; returns its ``(x, cost, rms)``."""
+        tries = []
+        for mirrored in (False, True):
+            attempt = dict(ctx)
+            attempt["joints"] = (self._mirrored(raw) if mirrored else raw)[:3]
+            x, cost, rms = self._initialise_from_joints(attempt)
+            tries.append((cost, mirrored, x, rms, attempt))
+        (cost_a, *_), (cost_b, *_) = tries
+        margin = self.settings.facing_margin
+        if cost_b < (1.0 - margin) * cost_a:
+            pick = tries[1]
+        elif cost_a < (1.0 - margin) * cost_b:
+            pick = tries[0]
+        else:
+            facing = [self._faces_camera(t[2], t[4]) for t in tries]
+            pick = tries[1] if facing[1] and not facing[0] else tries[0]
+        cost, mirrored, x, rms, attempt = pick
+        ctx.update(attempt)
+        self.state.mirrored = mirrored
+        self.state.velocity = np.zeros(len(self.active))
+        return x, cost, rms
 
     def _initialise_from_joints(self, ctx):
         """A start by inverse kinematics to the observed joints: the relaxed stance turned to
