@@ -397,3 +397,26 @@ def test_a_detector_facing_the_wrong_way_is_read_mirrored(scene):
     assert errors.max() < 0.08, errors
     errors, fitter = _track_with_joints(scene, lambda t, truth: _Joints(truth, np.full(len(truth), 0.9)))
     assert not fitter.state.mirrored and errors.max() < 0.08
+
+
+@pytest.mark.parametrize("extent", [1.0, 0.0])
+def test_a_person_alone_in_the_view_keeps_their_legs(data_dir, extent):
+    """Real Kinect v1 depth whose background was cut away before it reached us (UTD-MHAD): the
+    lower half of the points is the person's legs, and a plane through their soles and shins
+    must not be taken for the floor (it removed everything below the knees from frame 11 of
+    this sequence on). With ``min_floor_extent=0`` (no such check) the legs go, which shows the
+    case is real."""
+    from videomocap.sources import open_source
+
+    with open_source(data_dir / "real" / "depth" / "utdmhad_a7_s1_t1_basketball_shoot") as source:
+        frames = [frame.depth for _, frame in zip(range(20), source, strict=False)]
+        intrinsics = source.intrinsics
+    segmenter = PersonSegmenter(intrinsics, floor_finder=fit_plane_ransac, min_floor_extent=extent)
+    kept = []
+    for depth in frames:
+        seg = segmenter.segment(depth)
+        kept.append(seg.mask.sum() / np.isfinite(depth).sum())  # every reading is the person's
+    if extent:
+        assert segmenter.floor is None and min(kept) > 0.95, kept
+    else:
+        assert segmenter.floor is not None and min(kept) < 0.6, kept

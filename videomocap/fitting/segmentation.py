@@ -7,7 +7,8 @@ world-from-camera transform). Per frame:
 1. back-project valid pixels (camera frame, metres);
 2. floor: a plane found once by ``floor_finder`` (RANSAC, in ``fitting.depth`` with open3d)
    among the lower points, accepted only when its normal is within 35 degrees of the camera's
-   up (-y); points within ``floor_tolerance`` of it are removed;
+   up (-y) and its inliers spread over a metre both ways (not a lone person's soles and shins);
+   points within ``floor_tolerance`` of it are removed;
 3. background: per-pixel depth of what was seen outside the tracked person (a static camera),
    updated every frame, and where the person has always been the depth of the wall planes
    found around them on their first frame; pixels within ``background_tolerance`` of it are
@@ -219,7 +220,8 @@ class PersonSegmenter:
     ``floor_finder(points (N, 3)) -> Plane | None`` finds a plane among camera-frame points
     (``fitting.depth.fit_plane_ransac``); None disables floor removal. ``background``: keep a
     background model. ``radius``: metres around the tracked person (horizontally) that belong
-    to them. ``min_points``: the fewest pixels a person may have. ``max_width``: frames wider
+    to them. ``min_points``: the fewest pixels a person may have. ``min_floor_extent``: metres a
+    floor's inliers spread across and along the view (more than a person's feet). ``max_width``: frames wider
     than this are segmented (and fitted) on every ``step``-th pixel (640 x 480 at 320 x 240: the
     fitter uses a few hundred points either way); ``intrinsics`` is then the subsampled image's.
     """
@@ -234,6 +236,7 @@ class PersonSegmenter:
         radius: float = 0.75,
         min_points: int = 150,
         floor_attempts: int = 15,
+        min_floor_extent: float = 1.0,
         max_width: int | None = 320,
     ):
         self.step = max(1, -(-intrinsics.width // max_width)) if max_width else 1
@@ -254,6 +257,7 @@ class PersonSegmenter:
         self.floor_tolerance = float(floor_tolerance)
         self.radius = float(radius)
         self.min_points = int(min_points)
+        self.min_floor_extent = float(min_floor_extent)
         self._floor_attempts = int(floor_attempts) if floor_finder is not None else 0
         self.background = BackgroundModel((intrinsics.height, intrinsics.width)) if background else None
         self.centre: np.ndarray | None = None  # tracked person centre, world frame
@@ -274,13 +278,24 @@ class PersonSegmenter:
                 return
             normal = plane.normal if plane.offset > 0 else -plane.normal
             offset = abs(plane.offset)
-            if normal @ up >= np.cos(np.radians(35.0)) and offset > 0.2:
+            if normal @ up >= np.cos(np.radians(35.0)) and offset > 0.2 and self._floor_like(plane, lower):
                 break
             lower = lower[np.abs(plane.distance(lower)) > 0.05]
         else:
             return
         self.floor = Plane(normal / np.linalg.norm(normal), float(offset))
         self.transform = world_from_camera(self.floor)
+
+    def _floor_like(self, plane: Plane, points: np.ndarray) -> bool:
+        """Is ``plane`` a floor rather than the soles and shins of a person standing alone in
+        the view (a sensor whose background was cut away)? Its inliers among ``points`` must
+        spread ``min_floor_extent`` metres both across and along the view."""
+        inliers = points[np.abs(plane.distance(points)) < 0.03]
+        if len(inliers) < 50:
+            return False
+        low, high = np.percentile(inliers, [5, 95], axis=0)
+        # across: camera x; along: the depth (both nearly in the plane of a floor)
+        return bool(high[0] - low[0] >= self.min_floor_extent and high[2] - low[2] >= self.min_floor_extent)
 
     def segment(self, depth: np.ndarray) -> Segmentation:
         """The person in ``depth (H, W)`` float32 metres (NaN = none); updates the tracker."""
