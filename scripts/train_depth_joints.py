@@ -13,7 +13,8 @@ validation subject), a random frame, a random body (shape, outfit), a Kinect v1-
 until the body is in view) in a room (floor and walls), the Kinect sensor model
 (``videomocap.synth.sensor.kinect_depth``). Stored per shard: ``depth (N, 240, 320) uint16`` mm,
 ``mask`` (body pixels with a reading, bit-packed), ``joints (N, J, 3)`` camera-frame metres
-(``DEPTH_JOINT_NAMES``) and ``intrinsics (N, 4)`` fx fy cx cy.
+(``DEPTH_JOINT_NAMES``) and ``intrinsics (N, 4)`` fx fy cx cy. ``--occluders P``: a fraction P
+of the samples has a box or a pillar between the camera and the person.
 
 Training (``train``): crops cut as ``videomocap.depth_detection.crop_depth`` does at run time
 (jittered box, mask dilated/eroded at random, so the net sees segmenter-like masks), the
@@ -97,8 +98,12 @@ def random_kinect(rng: np.random.Generator, centre: np.ndarray, points: np.ndarr
     return camera
 
 
-def render_shard(path: Path, split: str, shard: int, size: int, seed: int, renderer) -> dict:
-    """Render one shard to ``path`` (``.npz``); deterministic for (split, shard, seed)."""
+def render_shard(
+    path: Path, split: str, shard: int, size: int, seed: int, renderer, occluders: float = 0.0
+) -> dict:
+    """Render one shard to ``path`` (``.npz``); deterministic for (split, shard, seed,
+    occluders): a fraction ``occluders`` of the samples has a box or a pillar between the
+    camera and the person (``sample.occluder_triangles``; the mask is then the visible body)."""
     from videomocap.body import Body, Shape, random_outfit
     from videomocap.skeleton import forward_kinematics, load_amc, load_asf
     from videomocap.synth import sample
@@ -130,7 +135,8 @@ def render_shard(path: Path, split: str, shard: int, size: int, seed: int, rende
         dofs = motion.dofs[frame]
         landmarks = body.landmarks(dofs)
         camera = random_kinect(rng, landmarks.mean(axis=0), landmarks)
-        reading, clean, parts = sample.render_depth(renderer, body, dofs, camera, rng)
+        occluded = bool(occluders) and rng.uniform() < occluders  # no draw without occluders: old shards stay
+        reading, clean, parts = sample.render_depth(renderer, body, dofs, camera, rng, occluder=occluded)
         mm = np.where(np.isfinite(reading), np.round(reading * 1000.0), 0).clip(0, 65535).astype(np.uint16)
         depth[i] = mm
         mask[i] = (parts < 254) & (mm > 0)
@@ -165,7 +171,7 @@ def cmd_render(args: argparse.Namespace) -> int:
             continue
         start = time.perf_counter()
         cpu = time.process_time()
-        render_shard(path, args.split, shard, args.shard_size, args.seed, renderer)
+        render_shard(path, args.split, shard, args.shard_size, args.seed, renderer, args.occluders)
         print(
             json.dumps(
                 {
@@ -180,15 +186,18 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
-def load_shards(folder: Path, limit: int | None = None) -> dict[str, np.ndarray]:
-    """Every finished shard under ``folder`` concatenated: depth, mask (unpacked), joints, intrinsics."""
+def load_shards(folder: Path, limit: int | None = None, min_pixels: int = 0) -> dict[str, np.ndarray]:
+    """Every finished shard under ``folder`` concatenated: depth, mask (bit-packed), joints,
+    intrinsics; samples whose visible body has fewer than ``min_pixels`` pixels (nearly all
+    behind an occluder) left out."""
     parts: dict[str, list] = {"depth": [], "mask": [], "joints": [], "intrinsics": []}
     for path in sorted(folder.glob("shard_*.npz"))[:limit]:
         with np.load(path) as d:
-            parts["depth"].append(d["depth"])
-            parts["mask"].append(d["mask"])
-            parts["joints"].append(d["joints"])
-            parts["intrinsics"].append(d["intrinsics"])
+            keep = np.unpackbits(d["mask"], axis=-1).reshape(len(d["mask"]), -1).sum(axis=1) >= min_pixels
+            parts["depth"].append(d["depth"][keep])
+            parts["mask"].append(d["mask"][keep])
+            parts["joints"].append(d["joints"][keep])
+            parts["intrinsics"].append(d["intrinsics"][keep])
     return {k: np.concatenate(v) for k, v in parts.items()} if parts["depth"] else {}
 
 
@@ -372,7 +381,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if step % 500 == 0:  # pick up shards the renderer finished meanwhile
             n_files = len(list((Path(args.data) / "train").glob("shard_*.npz")))
             if n_files != loaded:
-                train = load_shards(Path(args.data) / "train")
+                train = load_shards(Path(args.data) / "train", min_pixels=400)
                 loaded = n_files
         lr = args.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, elapsed / budget)))
         if step < args.warmup:
@@ -554,6 +563,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--shards", required=True, help="a:b")
     r.add_argument("--shard-size", type=int, default=250)
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--occluders", type=float, default=0.0, help="fraction of samples behind a box or a pillar")
     r.add_argument("--out", default=str(REPO / "build" / "depthnet" / "data"))
     t = sub.add_parser("train")
     t.add_argument("--data", default=str(REPO / "build" / "depthnet" / "data"))

@@ -183,15 +183,19 @@ def render_colour(renderer: Renderer, body: Body, dofs: np.ndarray, camera: Came
 
 
 def render_depth(renderer: Renderer, body: Body, dofs: np.ndarray, camera: Camera, rng: np.random.Generator,
-                 *, room: bool = True, sensor: bool = True, appearance: Appearance | None = None
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 *, room: bool = True, sensor: bool = True, appearance: Appearance | None = None,
+                 occluder: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Depth sample: ``(sensor depth (H, W) float32 metres NaN = none, clean body(+room) depth,
-    parts (H, W) uint8)`` with floor and walls (``room``) and the Kinect model (``sensor``;
-    hair loses readings)."""
+    parts (H, W) uint8)`` with floor and walls (``room``), a box or a pillar in front of the
+    person (``occluder``, ``occluder_triangles``; drawn after the room) and the Kinect model
+    (``sensor``; hair loses readings)."""
     renderer.set_body(body)
     transforms = body.bone_transforms(dofs)
     person = transforms[0, :, 3] * [1, 0, 1]
     scene = scene_triangles(rng, camera, person) if room else None
+    if occluder:
+        extra = occluder_triangles(rng, camera, person)
+        scene = extra if scene is None else np.concatenate([scene, extra])
     appearance = appearance or looks.random_appearance(rng)
     out = renderer.render(camera, transforms, appearance, scene, colour=False, parts=True, dark=sensor)
     depth = kinect_depth(out.depth, camera.fx, rng, dark=out.dark) if sensor else out.depth
