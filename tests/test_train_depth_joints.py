@@ -15,6 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 
 def test_occluded_shard_hides_joints_and_the_loader_drops_hidden_people(tmp_path, cmu_dir):
     import train_depth_joints as train
+
     from videomocap.synth.render import Renderer
 
     path = tmp_path / "shard_0000.npz"
