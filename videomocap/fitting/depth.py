@@ -393,13 +393,10 @@ class DepthFitter:
         use = [k for k, name in enumerate(joint_names) if name in JOINT_TERM_BONES]
         self._joint_use = np.array(use, dtype=int)
         self._joint_bones = np.array([s.index(joint_names[k]) for k in use], dtype=int)
-        slot_of = {int(b): n for n, b in enumerate(self._joint_bones)}
-        mirror = {"l": "r", "r": "l"}
-        self._mirror_slot = np.array(
-            [slot_of.get(s.index(mirror[name[0]] + name[1:]), n) if name[0] in mirror and
-             mirror[name[0]] + name[1:] in s.names else n
-             for n, name in ((n, s.names[b]) for n, b in enumerate(self._joint_bones))]
-        )  # fmt: skip
+        # per joint-term slot, the slot of its mirror joint (lfemur <-> rfemur; itself if none)
+        slot_of = {s.names[b]: n for n, b in enumerate(self._joint_bones)}
+        mirror = [{"l": "r", "r": "l"}.get(s.names[b][0], "") + s.names[b][1:] for b in self._joint_bones]
+        self._mirror_slot = np.array([slot_of.get(m, n) for n, m in enumerate(mirror)])
         self._length_chains = self._chains(set(self._joint_bones.tolist()))
         position = {joint_names[k]: n for n, k in enumerate(use)}
         self._joint_swaps = []
