@@ -5,8 +5,10 @@
   held-out CMU subjects 03, 17 and 29 (never tuned on), ``--split val`` subjects 07, 13, 14 and
   02 (for tuning), ``--split occluded`` / ``occluded-val`` four clips of each with a box or a
   pillar between the camera and the person (furniture: a stress test, not a target); mean
-  joint error (mm, 17 METRIC_JOINTS, camera frame), % of joints within 10 cm
-  and acceleration error (mm/frame^2), with and without the prior, over the fitted frames;
+  joint error (mm, 17 METRIC_JOINTS, camera frame), % of joints within 10 cm (and of the
+  joints the sensor saw, ``within_10cm_visible``: not behind the body's far side, an occluder
+  or the image edge) and acceleration error (mm/frame^2), with and without the prior, over the
+  fitted frames;
 - ``--joints-source``: what steers the fit: ``none`` (the surface alone), ``model`` (the learned
   ``DepthJointDetector``, ``models/depth_joints.onnx``) or ``oracle`` (the render's true joints
   with seeded 3D noise, drop-outs and left/right swaps: what the tracker does with good joints);
@@ -153,6 +155,27 @@ def render(sub: str, trial: str, seed: int, occluder: bool = False) -> Path:
     return out
 
 
+def hidden_joints(folder: Path, truth: np.ndarray, margin: float = 0.12) -> np.ndarray:
+    """``(T, J) bool``: the true joints ``truth (T, J, 3)`` (camera frame) the sensor cannot see:
+    outside the image, or behind a surface it saw more than ``margin`` metres nearer at their
+    pixel (the median of the 3 x 3 readings there; the body's own far side or an occluder)."""
+    from videomocap.sources import open_source
+
+    with open_source(folder) as source:
+        depths = [frame.depth for frame in source]
+        k = source.intrinsics
+    hidden = np.ones(truth.shape[:2], dtype=bool)
+    for t, depth in enumerate(depths[: len(truth)]):
+        z = truth[t, :, 2]
+        u = np.rint(k.fx * truth[t, :, 0] / z + k.cx).astype(int)
+        v = np.rint(k.fy * truth[t, :, 1] / z + k.cy).astype(int)
+        for j in np.flatnonzero((u >= 0) & (u < k.width) & (v >= 0) & (v < k.height) & (z > 0)):
+            patch = depth[max(v[j] - 1, 0) : v[j] + 2, max(u[j] - 1, 0) : u[j] + 2]
+            seen = np.nanmedian(patch) if np.isfinite(patch).any() else np.inf
+            hidden[t, j] = seen < z[j] - margin
+    return hidden
+
+
 def score(folder: Path, use_prior: bool, joints_source: str = "none", overlay: Path | None = None) -> dict:
     from videomocap.capture_depth import capture_depth
     from videomocap.metrics import METRIC_JOINTS, acceleration_error
@@ -176,11 +199,15 @@ def score(folder: Path, use_prior: bool, joints_source: str = "none", overlay: P
     predicted = track.positions[:, index]
     ok = np.all(np.isfinite(predicted), axis=(1, 2))
     errors = np.linalg.norm(predicted[ok] - truth[ok], axis=-1)
+    hidden = hidden_joints(folder, truth)
     return {
         "frames": int(len(truth)),
         "fitted": int(ok.sum()),
         "mean_mm": float(1e3 * errors.mean()) if ok.any() else None,
         "within_10cm": float((errors < 0.1).mean()) if ok.any() else None,
+        # the joints the sensor saw (not behind the body's far side, an occluder or the image edge)
+        "within_10cm_visible": float((errors[~hidden[ok]] < 0.1).mean()) if (~hidden[ok]).any() else None,
+        "hidden_fraction": float(hidden[ok].mean()) if ok.any() else None,
         # acceleration over triples of fitted frames (the target is blanked where the fit is missing)
         "accel_mm": float(
             1e3
@@ -390,6 +417,13 @@ def main() -> int:
             "clips": per_clip,
             "mean_mm": float(np.average([c["mean_mm"] for c in fitted], weights=weights)),
             "within_10cm": float(np.average([c["within_10cm"] for c in fitted], weights=weights)),
+            "within_10cm_visible": float(
+                np.average(
+                    [c["within_10cm_visible"] for c in fitted],
+                    weights=[w * (1.0 - c["hidden_fraction"]) for w, c in zip(weights, fitted, strict=True)],
+                )
+            ),
+            "hidden_fraction": float(np.average([c["hidden_fraction"] for c in fitted], weights=weights)),
             "accel_mm": float(np.mean([c["accel_mm"] for c in fitted if c["accel_mm"] is not None])),
             "fraction_fitted": float(weights.sum() / frames.sum()),
             # the capture loop (segmentation, joints, fit; not decoding, not the prior), all frames
