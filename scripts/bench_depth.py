@@ -19,7 +19,7 @@
   320 x 240 and upsampled to 640 x 480 (``speed``, all frames but the first).
 
     .venv/bin/python scripts/bench_depth.py [--split test|val|occluded|occluded-val] [--joints-source none|oracle|model]
-        [--clips N] [--real N] [--only synthetic|real|speed] [--overlay DIR]
+        [--clips N] [--real N] [--only synthetic|real|speed] [--overlay DIR] [--model ONNX]
 """
 
 from __future__ import annotations
@@ -115,6 +115,7 @@ def truth_joints(folder: Path, names) -> np.ndarray:
 
 
 ORACLE = {"noise": 0.016, "drop": 0.1, "swap": 0.05}  # --oracle-noise/-drop/-swap
+MODEL: list[Path | None] = [None]  # --model (None: the shipped models/depth_joints.onnx)
 
 
 def make_detector(source: str, folder: Path | None = None, depths=None, truth=None):
@@ -124,7 +125,7 @@ def make_detector(source: str, folder: Path | None = None, depths=None, truth=No
     if source == "model":
         from videomocap.depth_detection import DepthJointDetector
 
-        return DepthJointDetector()
+        return DepthJointDetector(MODEL[0])
     if depths is None:
         from videomocap.sources import open_source
 
@@ -367,11 +368,13 @@ def main() -> int:
     parser.add_argument("--only", choices=("real", "synthetic", "speed"), help="run one part only")
     parser.add_argument("--no-prior-only", action="store_true", help="skip the runs with the prior")
     parser.add_argument("--overlay", type=Path, help="write each capture's overlay mp4 into this folder")
+    parser.add_argument("--model", type=Path, help="the depth joint ONNX for --joints-source model (default: shipped)")
     parser.add_argument("--oracle-noise", type=float, default=ORACLE["noise"], help="metres per axis")
     parser.add_argument("--oracle-drop", type=float, default=ORACLE["drop"], help="fraction of joints dropped")
     parser.add_argument("--oracle-swap", type=float, default=ORACLE["swap"], help="fraction of frames L/R swapped")
     args = parser.parse_args()
     ORACLE.update(noise=args.oracle_noise, drop=args.oracle_drop, swap=args.oracle_swap)
+    MODEL[0] = args.model
     if not DATA.exists():
         print(json.dumps({"error": f"no data at {DATA}"}))
         return 1
@@ -380,6 +383,7 @@ def main() -> int:
         "load": os.getloadavg()[0],
         "split": args.split,
         "joints_source": args.joints_source,
+        "model": str(args.model) if args.model else "models/depth_joints.onnx",
         "oracle": dict(ORACLE) if args.joints_source == "oracle" else None,
         "synthetic": {},
     }
