@@ -230,7 +230,7 @@ def speed(folder: Path, scale: int, joints_source: str = "none") -> dict:
     apart), in one process, nothing else in the loop."""
     import cv2
 
-    from videomocap.capture_depth import TEMPLATE_ASF
+    from videomocap.capture_depth import TEMPLATE_ASF, detect_person
     from videomocap.fitting.depth import DepthFitter, fit_plane_ransac
     from videomocap.fitting.segmentation import PersonSegmenter
     from videomocap.skeleton import load_asf
@@ -255,10 +255,7 @@ def speed(folder: Path, scale: int, joints_source: str = "none") -> dict:
     segmenter = PersonSegmenter(intrinsics, floor_finder=fit_plane_ransac)
 
     def step(depth):
-        seg = segmenter.segment(depth)
-        joints = None
-        if detector is not None and seg.found:
-            joints = detector.detect(np.nan_to_num(seg.depth, nan=0.0), seg.mask, seg.intrinsics)
+        seg, joints = detect_person(segmenter, detector, fitter, segmenter.segment(depth))
         fitter.fit(seg, intrinsics, depth, joints)
 
     first = time.process_time()

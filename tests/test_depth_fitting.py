@@ -420,3 +420,33 @@ def test_a_person_alone_in_the_view_keeps_their_legs(data_dir, extent):
         assert segmenter.floor is None and min(kept) > 0.95, kept
     else:
         assert segmenter.floor is not None and min(kept) < 0.6, kept
+
+
+def test_a_box_the_detector_finds_no_person_in_is_refused(scene):
+    """Before a track starts, a region in which the shipped depth joint model finds no person
+    (a box on the floor: mean joint confidence far under ``MIN_PERSON_CONFIDENCE``) is refused:
+    the frame counts as no person, the segmenter does not start on the box again, and a person
+    who then walks in beside it is found."""
+    from videomocap.capture_depth import detect_person
+    from videomocap.depth_detection import DepthJointDetector
+
+    k = CameraIntrinsics(320, 240, 285.0, 285.0, 159.5, 119.5)
+    room = np.full((240, 320), 3.6, np.float32)  # a wall
+    box = room.copy()
+    box[150:240, 40:140] = 2.8  # 0.9 m high, 1 m wide, 0.8 m in front of the wall
+    segmenter = PersonSegmenter(k, floor_finder=fit_plane_ransac)
+    segmenter.segment(room)  # the empty room first: the wall is background
+    fitter = DepthFitter(scene["skeleton"], body=scene["body"], joint_names=DepthJointDetector().joint_names)
+    seg = segmenter.segment(box)
+    assert seg.found and seg.mask[150:240, 40:140].mean() > 0.8  # the box, taken for a person
+    seg, joints = detect_person(segmenter, DepthJointDetector(), fitter, seg)
+    assert not seg.found and joints is None
+    assert not segmenter.segment(box).found  # not started on again
+    # a person (the scene's rendered walker, moved beside the box) comes into view
+    depth, parts = scene["frames"][0]
+    person = (parts < 254) & np.isfinite(depth)
+    frame = box.copy()
+    frame[person] = depth[person]
+    seg = segmenter.segment(frame)
+    assert seg.found and (seg.mask & person).sum() > 0.8 * person.sum()
+    assert seg.mask[150:240, 40:140].mean() < 0.05

@@ -2,7 +2,8 @@
 
 ``capture_depth(spec, "take.amc", joints="take.json", overlay="take.mp4")`` runs the Kinect
 path of DESIGN.md's flow per frame: ``sources.open_source`` -> ``fitting.segmentation``
-(the person's points) -> ``fitting.depth.DepthFitter`` (capsule body on the CMU skeleton,
+(the person's points) -> the depth joint model (``detect_person``: joints, and before a track
+starts a check that the region is a person) -> ``fitting.depth.DepthFitter`` (capsule body on the CMU skeleton,
 bone lengths from the first seconds) -> the prior (offline: ``prior.denoise`` over the whole
 track; live: ``prior.OnlineDenoiser`` with a fixed lag) -> writers: AMC (streamed, atomic;
 Ctrl-C keeps what was fitted), the ASF with the fitted lengths, the joints JSON
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +29,9 @@ from videomocap.skeleton import Skeleton, amc_bone_order, forward_kinematics, lo
 
 TEMPLATE_ASF = Path(__file__).resolve().parent / "data" / "07.asf.gz"
 DEPTH_MODEL = Path(__file__).resolve().parents[1] / "models" / "depth_joints.onnx"  # the shipped detector
+# a track starts only on a region the depth joint model finds a person in (mean joint confidence;
+# synthetic people 0.5-0.6, partly hidden ones >= 0.2, a box alone 0.03)
+MIN_PERSON_CONFIDENCE = 0.08
 
 _LEFT = (70, 160, 255)
 _RIGHT = (255, 110, 70)
@@ -272,6 +277,21 @@ def capture_depth(
     )
 
 
+def detect_person(segmenter, detector, fitter, seg):
+    """The detector's joints for the segmented person ``seg``: ``(seg, joints)`` (None without
+    a detector or a person). Before a track starts the detection also vets the region: a mean
+    confidence under ``MIN_PERSON_CONFIDENCE`` (a box or a chair the segmenter took for the
+    person) makes the segmenter refuse the region and the frame count as no person."""
+    if detector is None or not seg.found:
+        return seg, None
+    # the detector's convention: 0 = no reading
+    joints = detector.detect(np.nan_to_num(seg.depth, nan=0.0), seg.mask, seg.intrinsics)
+    if fitter.starting and float(np.mean(joints.confidence)) < MIN_PERSON_CONFIDENCE:
+        segmenter.refuse(seg)
+        return replace(seg, found=False), None
+    return seg, joints
+
+
 def _depth_detector(depth_model):
     """The learned depth joint detector ``depth_model`` asks for (see ``capture_depth``), or None."""
     if depth_model is False or depth_model is None:
@@ -315,12 +335,9 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
                     state["segmenter"] = segmenter_class(intrinsics, floor_finder=floor_finder)
                 tick, cpu = time.perf_counter(), time.process_time()
                 seg = state["segmenter"].segment(frame.depth)
-                joints = None
-                if detector is not None and seg.found:
-                    before = time.process_time()
-                    # the detector's convention: 0 = no reading
-                    joints = detector.detect(np.nan_to_num(seg.depth, nan=0.0), seg.mask, seg.intrinsics)
-                    out["detect_seconds"] += time.process_time() - before
+                before = time.process_time()
+                seg, joints = detect_person(state["segmenter"], detector, fitter, seg)
+                out["detect_seconds"] += time.process_time() - before
                 result = fitter.fit(seg, intrinsics, frame.depth, joints)
                 joints_seen = joints
                 out["fit_seconds"] += time.perf_counter() - tick

@@ -434,6 +434,11 @@ class DepthFitter:
     # -------------------------------------------------------------- lengths
 
     @property
+    def starting(self) -> bool:
+        """No track yet (or it was lost): the next fit starts one."""
+        return self.state.dofs is None
+
+    @property
     def calibrating(self) -> bool:
         return (
             self._fixed_lengths is None

@@ -261,6 +261,8 @@ class PersonSegmenter:
         self._floor_attempts = int(floor_attempts) if floor_finder is not None else 0
         self.background = BackgroundModel((intrinsics.height, intrinsics.width)) if background else None
         self.centre: np.ndarray | None = None  # tracked person centre, world frame
+        # the depth of regions ``refuse`` was told are not a person (NaN elsewhere)
+        self._refused = np.full((intrinsics.height, intrinsics.width), np.nan, np.float32)
         self.transform = world_from_camera(None)
 
     def _find_floor(self, points: np.ndarray) -> None:
@@ -392,6 +394,13 @@ class PersonSegmenter:
             points, pixels = points[~inlier], pixels[~inlier]
         return out
 
+    def refuse(self, seg: Segmentation) -> None:
+        """``seg`` (the last ``segment``'s answer) is not a person (a person detector said so: a
+        box, a chair): search again next frame, and never start on a region still at the depth
+        it had here (a thing that stays put; a person who moves off it is found as usual)."""
+        self._refused[seg.mask] = seg.depth[seg.mask]
+        self.centre = None
+
     def _near_floor(self, depth: np.ndarray, height_m: float) -> np.ndarray:
         if self.floor is None:
             return np.zeros(depth.shape, dtype=bool)
@@ -426,9 +435,11 @@ class PersonSegmenter:
         world = points @ self.transform[:, :3].T + self.transform[:, 3]
         if self.centre is None:
             best, best_score = 0, -np.inf
+            with np.errstate(invalid="ignore"):
+                refused = np.abs(z - self._refused[rows, cols]) < 0.05 + 0.01 * z  # NaN: never refused
             for k in np.unique(lab):
                 members = lab == k
-                if members.sum() < self.min_points:
+                if members.sum() < self.min_points or refused[members].mean() > 0.7:
                     continue
                 w = world[members]
                 low, high = np.percentile(w, [2, 98], axis=0)
