@@ -3,8 +3,8 @@
 ``capture_depth(spec, "take.amc", joints="take.json", overlay="take.mp4")`` runs the Kinect
 path of DESIGN.md's flow per frame: ``sources.open_source`` -> ``fitting.segmentation``
 (the person's points) -> the depth joint model (``detect_person``: joints, and before a track
-starts a check that the region is a person) -> ``fitting.depth.DepthFitter`` (capsule body on the CMU skeleton,
-bone lengths from the first seconds) -> the prior (offline: ``prior.denoise`` over the whole
+starts a check that the region is a person) -> ``fitting.depth.DepthFitter`` (capsule body
+on the CMU skeleton, bone lengths from the first seconds) -> the prior (offline: ``prior.denoise`` over the whole
 track; live: ``prior.OnlineDenoiser`` with a fixed lag) -> writers: AMC (streamed, atomic;
 Ctrl-C keeps what was fitted), the ASF with the fitted lengths, the joints JSON
 (``viewer.joints_json``: metres, camera frame) and an H.264 overlay (depth shaded, the per-frame

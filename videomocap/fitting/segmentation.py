@@ -194,6 +194,12 @@ class BackgroundModel:
                 self._filled = np.where(np.isfinite(self._filled), self._filled, self.walls)
         return np.where(np.isfinite(self.depth), self.depth, self._filled)
 
+    def set_walls(self, walls: np.ndarray) -> None:
+        """``walls (H, W)``: the depth of the room's walls (NaN where none was seen), used for the
+        never-seen pixels that no seen one is near; the fill is redone with them."""
+        self.walls = walls
+        self._filled = None
+
     def is_background(self, depth: np.ndarray) -> np.ndarray:
         background = self.filled()
         with np.errstate(invalid="ignore"):
@@ -220,10 +226,11 @@ class PersonSegmenter:
     ``floor_finder(points (N, 3)) -> Plane | None`` finds a plane among camera-frame points
     (``fitting.depth.fit_plane_ransac``); None disables floor removal. ``background``: keep a
     background model. ``radius``: metres around the tracked person (horizontally) that belong
-    to them. ``min_points``: the fewest pixels a person may have. ``min_floor_extent``: metres a
-    floor's inliers spread across and along the view (more than a person's feet). ``max_width``: frames wider
-    than this are segmented (and fitted) on every ``step``-th pixel (640 x 480 at 320 x 240: the
-    fitter uses a few hundred points either way); ``intrinsics`` is then the subsampled image's.
+    to them. ``min_points``: the fewest pixels a person may have. ``min_floor_extent``: metres
+    a floor's inliers spread across and along the view (more than a person's feet).
+    ``max_width``: frames wider than this are segmented (and fitted) on every ``step``-th pixel
+    (640 x 480 at 320 x 240: the fitter uses a few hundred points either way); ``intrinsics``
+    is then the subsampled image's.
     """
 
     def __init__(
@@ -339,8 +346,7 @@ class PersonSegmenter:
             world = points @ self.transform[:, :3].T + self.transform[:, 3]
             self.centre = np.median(world, axis=0)
         if found and self.background is not None and self.background.walls is None and self.floor_finder is not None:
-            self.background.walls = self._wall_depth(depth, mask)
-            self.background._filled = None  # refill with them
+            self.background.set_walls(self._wall_depth(depth, mask))
         if self.background is not None:
             # never learn the space around the person: a person standing still stays foreground
             protect = np.ones_like(mask)
