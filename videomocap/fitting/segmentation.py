@@ -7,7 +7,8 @@ world-from-camera transform). Per frame:
 1. back-project valid pixels (camera frame, metres);
 2. floor: a plane found once by ``floor_finder`` (RANSAC, in ``fitting.depth`` with open3d)
    among the lower points, accepted only when its normal is within 35 degrees of the camera's
-   up (-y) and its inliers spread over a metre both ways (not a lone person's soles and shins);
+   up (-y) and its inliers spread over a metre one way and half that the other (not a lone
+   person's soles and shins);
    points within ``floor_tolerance`` of it are removed;
 3. background: per-pixel depth of what was seen outside the tracked person (a static camera),
    updated every frame, and where the person has always been the depth of the wall planes
@@ -227,7 +228,8 @@ class PersonSegmenter:
     (``fitting.depth.fit_plane_ransac``); None disables floor removal. ``background``: keep a
     background model. ``radius``: metres around the tracked person (horizontally) that belong
     to them. ``min_points``: the fewest pixels a person may have. ``min_floor_extent``: metres
-    a floor's inliers spread across and along the view (more than a person's feet).
+    a floor's inliers spread across or along the view, and half that the other way (more than
+    a person's feet).
     ``max_width``: frames wider than this are segmented (and fitted) on every ``step``-th pixel
     (640 x 480 at 320 x 240: the fitter uses a few hundred points either way); ``intrinsics``
     is then the subsampled image's.
@@ -298,13 +300,15 @@ class PersonSegmenter:
     def _floor_like(self, plane: Plane, points: np.ndarray) -> bool:
         """Is ``plane`` a floor rather than the soles and shins of a person standing alone in
         the view (a sensor whose background was cut away)? Its inliers among ``points`` must
-        spread ``min_floor_extent`` metres both across and along the view."""
+        spread ``min_floor_extent`` metres one way (across or along the view) and half that the
+        other (5-95 % of them; a person's feet cover about 0.6 x 0.5 m)."""
         inliers = points[np.abs(plane.distance(points)) < 0.03]
         if len(inliers) < 50:
             return False
         low, high = np.percentile(inliers, [5, 95], axis=0)
         # across: camera x; along: the depth (both nearly in the plane of a floor)
-        return bool(high[0] - low[0] >= self.min_floor_extent and high[2] - low[2] >= self.min_floor_extent)
+        spread = sorted((high[0] - low[0], high[2] - low[2]))
+        return bool(spread[1] >= self.min_floor_extent and spread[0] >= 0.5 * self.min_floor_extent)
 
     def segment(self, depth: np.ndarray) -> Segmentation:
         """The person in ``depth (H, W)`` float32 metres (NaN = none); updates the tracker."""

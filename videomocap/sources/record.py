@@ -5,12 +5,16 @@
 extension (mp4, avi, mkv, webm, mov) -> OpenCV's writer (mp4v, MJPG, FFV1, VP9); anything
 else -> a folder holding ``depth/000000.png ...`` (millimetres, 0 = no reading),
 ``color/000000.png ...`` and ``intrinsics.json``, the layout ``DepthSequenceSource`` reads.
-Ctrl-C stops the recording cleanly: every frame written so far is kept, the file finished.
+Ctrl-C stops the recording cleanly: every frame written so far is kept, the file finished
+(the first Ctrl-C is taken between frames, never in the middle of one's write; a second one
+stops at once).
 """
 
 from __future__ import annotations
 
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -134,6 +138,16 @@ def record(source: FrameSource, out: str | os.PathLike, *, max_frames: int | Non
     frames = 0
     interrupted = False
     start = time.monotonic()
+    stop = threading.Event()  # Ctrl-C asked for: honoured after the frame being written
+
+    def on_interrupt(signum, stack):
+        if stop.is_set():  # a second Ctrl-C: stop now (a source that gives nothing more)
+            raise KeyboardInterrupt
+        stop.set()
+
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGINT, on_interrupt)
     try:
         for frame in source:
             if writer is None:
@@ -151,9 +165,14 @@ def record(source: FrameSource, out: str | os.PathLike, *, max_frames: int | Non
                 break
             if seconds is not None and time.monotonic() - start >= seconds:
                 break
+            if stop.is_set():
+                interrupted = True
+                break
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
         if writer is not None:
             writer.close()
     if writer is None:
