@@ -265,16 +265,16 @@ def test_a_large_frame_is_segmented_subsampled(scene):
 
 def test_observed_bone_lengths_anchor_the_length_fit(scene):
     """The observed joints' own bone lengths set the length fit's anchor: joints of a performer
-    whose thighs are 1.2x, shins 0.9x and forearms 1.1x the template's (the rest as the
+    whose thighs are 1.2x, shins 0.9x and upper arms 1.1x the template's (the rest as the
     template) give those group scales once ``anchor_min`` frames measured them; doubtful joints
     (confidence < 0.5) measure nothing."""
     skeleton = scene["skeleton"]
     fitter = DepthFitter(skeleton, body=scene["body"], joint_names=skeleton.names)
-    factors = {"thigh": 1.2, "shin": 0.9, "forearm": 1.1}
+    factors = {"thigh": 1.2, "shin": 0.9, "arm": 1.1}
     lengths = skeleton.lengths.copy()
     for group, factor in factors.items():
         for name in ("l", "r"):
-            bone = {"thigh": "femur", "shin": "tibia", "forearm": "radius"}[group]
+            bone = {"thigh": "femur", "shin": "tibia", "arm": "humerus"}[group]
             lengths[skeleton.index(name + bone)] *= factor
     performer = skeleton.with_lengths(lengths)
     rng = np.random.default_rng(3)
@@ -285,12 +285,12 @@ def test_observed_bone_lengths_anchor_the_length_fit(scene):
         dofs[3:] = rng.normal(0.0, 0.2, skeleton.n_dofs - 3)  # any pose: lengths do not depend on it
         world = forward_kinematics(performer, dofs)
         confidence = np.full(len(bones), 0.9)
-        confidence[skeleton.index("rradius")] = 0.2 if t % 2 else 0.9  # a doubtful wrist now and then
+        confidence[skeleton.index("rhumerus")] = 0.2 if t % 2 else 0.9  # a doubtful elbow now and then
         fitter._measure_lengths((bones, world, confidence))
     anchor = dict(zip(fitter.group_names, fitter.state.anchor, strict=True))
     for group, factor in factors.items():
         assert anchor[group] == pytest.approx(factor, abs=1e-6), group
-    for group in ("spine", "clavicle", "upperarm"):  # spine: not measured (a bending chain)
+    for group in ("spine", "clavicle"):  # spine: not measured (a bending chain)
         assert anchor[group] == pytest.approx(1.0, abs=1e-6), group
     assert anchor["neck"] == 1.0 and anchor["foot"] == 1.0  # not measured: left as they were
 

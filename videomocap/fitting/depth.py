@@ -35,7 +35,7 @@ a track starts from ``init_headings`` headings and competing hypotheses (front/b
 left/right stay ambiguous: the weak path).
 
 Bone lengths are fitted too (group scales: spine, neck, head, hips, thighs, shins, feet,
-clavicles, upper arms, forearms; plus the girth) over the first ``calibration_frames`` and
+clavicles, arms; plus the girth) over the first ``calibration_frames`` and
 then frozen at their running mean: metric lengths from the depth data. While they are fitted
 they are drawn to an anchor (``anchor_std``): the stature's ratio at the start, then per long
 bone group the median of the observed joints' own bone lengths, so that a clip whose first
@@ -101,8 +101,12 @@ LENGTH_GROUPS: dict[str, tuple[str, ...]] = {
     "shin": ("ltibia", "rtibia"),
     "foot": ("lfoot", "rfoot", "ltoes", "rtoes"),
     "clavicle": ("lclavicle", "rclavicle"),
-    "upperarm": ("lhumerus", "rhumerus"),
-    "forearm": ("lradius", "rradius", "lwrist", "rwrist", "lhand", "rhand", "lfingers", "rfingers", "lthumb", "rthumb"),
+    # the whole arm scales as one: neither the depth (thin, often merged with the torso) nor a
+    # detector's wrists (drawn towards the elbow) measure a forearm on its own well
+    "arm": (
+        "lhumerus", "rhumerus", "lradius", "rradius", "lwrist", "rwrist",
+        "lhand", "rhand", "lfingers", "rfingers", "lthumb", "rthumb",
+    ),  # fmt: skip
 }
 
 
@@ -412,7 +416,8 @@ class DepthFitter:
 
     def _chains(self, observed: set[int]) -> dict[int, list[tuple[int, int, float]]]:
         """Per length group, the ``(start joint, end joint, template length)`` of the long
-        bones whose both ends are observed: thighs, shins, upper arms, forearms, clavicles
+        bones whose both ends are observed: thighs, shins, clavicles, upper arms (the arm's
+        scale: a detector's wrists sit too near the elbow)
         (the spine's and neck's short bones bend as a chain, and a detector's few centimetres
         of noise would swamp each alone: the surface fits those)."""
         s = self.template
@@ -421,8 +426,7 @@ class DepthFitter:
             ("thigh", ("lfemur", "rfemur")),
             ("shin", ("ltibia", "rtibia")),
             ("clavicle", ("lclavicle", "rclavicle")),
-            ("upperarm", ("lhumerus", "rhumerus")),
-            ("forearm", ("lradius", "rradius")),
+            ("arm", ("lhumerus", "rhumerus")),
         ):
             for name in bones:
                 end = s.index(name)
