@@ -40,3 +40,18 @@ def test_occluded_shard_hides_joints_and_the_loader_drops_hidden_people(tmp_path
     loaded = train.load_shards(tmp_path, min_pixels=threshold)
     assert len(loaded["depth"]) == int((pixels >= threshold).sum()) < len(pixels)
     assert len(train.load_shards(tmp_path)["depth"]) == len(pixels)
+
+
+def test_occlusion_augmentation_hides_part_of_the_person_and_keeps_most():
+    import train_depth_joints as train
+
+    mask = np.zeros((240, 320), bool)
+    mask[40:220, 130:190] = True  # a standing person's box
+    rng = np.random.default_rng(0)
+    kept = []
+    for _ in range(200):
+        out = train.occlude(mask, rng)
+        assert not (out & ~mask).any()  # only ever removes
+        kept.append(out.sum() / mask.sum())
+    kept = np.array(kept)
+    assert kept.min() >= 0.4 and (kept < 0.95).mean() > 0.8  # most draws hide a real part
