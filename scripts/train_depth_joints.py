@@ -4,6 +4,7 @@
     .venv/bin/python scripts/train_depth_joints.py render --split val --shards 0:2 --out build/depthnet/data
     .venv/bin/python scripts/train_depth_joints.py train --minutes 45 --run build/depthnet/run
     .venv/bin/python scripts/train_depth_joints.py export --run build/depthnet/run --out models/depth_joints.onnx
+    .venv/bin/python scripts/train_depth_joints.py import-onnx --out build/depthnet/shipped.pt  # then train --init it
 
 Data (``render``): shard ``i`` of a split is drawn from ``seed, split, i`` (reproducible,
 resumable: a finished shard's ``.npz`` is written last, atomically). Each sample: a random CMU
@@ -555,6 +556,121 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scope_module(node_name: str) -> str:
+    """The module path of a TorchScript-exported node: ``/s8/s8.0/branch1/branch1.0/branch1.0.0/Conv``
+    -> ``s8.0.branch1.0.0`` (each scope repeats its parent's local name before its own suffix)."""
+    path, previous = "", ""
+    for part in node_name.strip("/").split("/")[:-1]:
+        if previous and part.startswith(previous + "."):
+            path += part[len(previous) :]
+        else:
+            path = f"{path}.{part}" if path else part
+        previous = part
+    return path
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    """A training checkpoint from a shipped ONNX (``--onnx``, its sidecar beside it), so a
+    model can be fine-tuned when its ``best.pt`` is gone. The exporter folds each BatchNorm into
+    the convolution before it; the weights go back into the ``DepthJointNet`` module named by
+    each Conv node's scope, and each BatchNorm is split out again with the statistics of its
+    convolution's output over ``--samples`` training crops (running mean and variance, scale =
+    std, shift = folded bias + mean), so the network computes the ONNX function in eval mode and
+    trains from batch statistics close to those it was trained with. Checked against
+    onnxruntime on the validation crops."""
+    import onnx
+    import onnxruntime as ort
+    import torch
+    from onnx import numpy_helper
+
+    from videomocap.keypoint_model.depth_network import DepthJointNet
+
+    model = onnx.load(args.onnx)
+    sidecar = json.loads(Path(args.onnx).with_suffix(".json").read_text())
+    config = dict(sidecar["training"]["config"])
+    weights = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
+    net = DepthJointNet(n_joints=len(DEPTH_JOINT_NAMES), hidden=int(config["hidden"]))
+    modules = dict(net.named_modules())
+    folded = []  # (conv module, its BatchNorm, folded bias)
+    for node in model.graph.node:
+        if node.op_type != "Conv":
+            continue
+        name = _scope_module(node.name)
+        conv = modules[name]
+        w = torch.from_numpy(weights[node.input[1]].copy())
+        if tuple(conv.weight.shape) != tuple(w.shape):
+            raise ValueError(
+                f"{args.onnx}: {node.name} has weights {tuple(w.shape)}, the network {tuple(conv.weight.shape)}"
+            )
+        b = torch.from_numpy(weights[node.input[2]].copy())
+        with torch.no_grad():
+            conv.weight.copy_(w)
+            if conv.bias is not None:
+                conv.bias.copy_(b)
+                continue
+        parent, index = name.rsplit(".", 1)
+        bn = modules[f"{parent}.{int(index) + 1}"]
+        if not isinstance(bn, torch.nn.BatchNorm2d):
+            raise ValueError(f"{args.onnx}: {node.name} has a folded bias but no BatchNorm after it")
+        with torch.no_grad():  # identity normalisation for now: bn(y) = y + b
+            bn.running_mean.zero_()
+            bn.running_var.fill_(1.0 - bn.eps)
+            bn.weight.fill_(1.0)
+            bn.bias.copy_(b)
+        folded.append((conv, bn, b))
+    net.eval()
+    train = load_shards(Path(args.data) / "train", limit=args.shards, min_pixels=400)
+    rng = np.random.default_rng(0)
+    index = rng.choice(len(train["depth"]), min(args.samples, len(train["depth"])), replace=False)
+    x, *_ = make_batch(train, index, rng, domain=bool(config.get("domain")))
+    sums = {id(conv): [0.0, 0.0, 0] for conv, _, _ in folded}
+
+    def hook(module, _inputs, output):
+        y = output.double()
+        s = sums[id(module)]
+        s[0] = s[0] + y.sum((0, 2, 3))
+        s[1] = s[1] + (y * y).sum((0, 2, 3))
+        s[2] += y.shape[0] * y.shape[2] * y.shape[3]
+
+    handles = [conv.register_forward_hook(hook) for conv, _, _ in folded]
+    with torch.no_grad():
+        for a in range(0, len(x), 64):
+            net(torch.from_numpy(x[a : a + 64]))
+    for h in handles:
+        h.remove()
+    with torch.no_grad():
+        for conv, bn, b in folded:
+            total, squares, n = sums[id(conv)]
+            mean = total / n
+            var = (squares / n - mean * mean).clamp_min(1e-8)
+            bn.running_mean.copy_(mean.float())
+            bn.running_var.copy_(var.float())
+            bn.weight.copy_(torch.sqrt(var + bn.eps).float())
+            bn.bias.copy_(b + mean.float())
+    val = load_shards(Path(args.data) / "val")
+    vx, *_ = make_batch(val, np.arange(min(64, len(val["depth"]))), None)
+    session = ort.InferenceSession(str(args.onnx), providers=["CPUExecutionProvider"])
+    feed = session.get_inputs()[0].name
+    runs = [session.run(None, {feed: vx[i : i + 1]}) for i in range(len(vx))]  # the export's batch is 1
+    ref = [np.concatenate([r[k] for r in runs]) for k in range(len(runs[0]))]
+    with torch.no_grad():
+        got = net(torch.from_numpy(vx))
+    diff = max(float(np.abs(r - g.numpy()).max()) for r, g in zip(ref, got, strict=True))
+    if diff > 1e-3:
+        raise ValueError(f"{args.onnx}: the imported network differs from onnxruntime by {diff:.2g}")
+    config["imported_from"] = {"onnx": str(args.onnx), "sha256": sidecar["sha256"]}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out, suffix=".pt") as tmp:
+        torch.save(
+            {"model": net.state_dict(), "config": config, "step": sidecar["training"].get("step"),
+             "val": sidecar["training"].get("val_at_selection")},
+            tmp,
+        )
+    print(json.dumps({"checkpoint": str(out), "max_abs_diff_vs_onnxruntime": diff, "bn_split": len(folded)}))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -586,8 +702,15 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--out", default=str(REPO / "models" / "depth_joints.onnx"))
     e.add_argument("--figures", help="a bench_depth_joints.py JSON to record in the sidecar")
     e.add_argument("--note", help="how the run went (stopped early, ...), recorded in the sidecar")
+    i = sub.add_parser("import-onnx")
+    i.add_argument("--onnx", default=str(REPO / "models" / "depth_joints.onnx"))
+    i.add_argument("--data", default=str(REPO / "build" / "depthnet" / "data"))
+    i.add_argument("--shards", type=int, default=4, help="training shards to draw the statistics from")
+    i.add_argument("--samples", type=int, default=512)
+    i.add_argument("--out", required=True, help="the checkpoint (.pt) to write")
     args = parser.parse_args(argv)
-    return {"render": cmd_render, "train": cmd_train, "export": cmd_export}[args.command](args)
+    commands = {"render": cmd_render, "train": cmd_train, "export": cmd_export, "import-onnx": cmd_import}
+    return commands[args.command](args)
 
 
 if __name__ == "__main__":

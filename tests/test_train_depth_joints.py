@@ -55,3 +55,70 @@ def test_occlusion_augmentation_hides_part_of_the_person_and_keeps_most():
         kept.append(out.sum() / mask.sum())
     kept = np.array(kept)
     assert kept.min() >= 0.4 and (kept < 0.95).mean() > 0.8  # most draws hide a real part
+
+
+def test_a_shipped_onnx_imports_back_into_a_checkpoint_that_computes_it(tmp_path, cmu_dir):
+    """export folds each BatchNorm into its convolution; import-onnx must split them out again
+    so that the network computes what onnxruntime computes, with BatchNorm statistics that are
+    those of the convolutions' outputs on training crops (so fine-tuning starts where it was)."""
+    import onnxruntime as ort
+    import torch
+    import train_depth_joints as train
+
+    from videomocap.depth_detection import DEPTH_JOINT_NAMES
+    from videomocap.keypoint_model.depth_network import DepthJointNet
+    from videomocap.synth.render import Renderer
+
+    data = tmp_path / "data"
+    renderer = Renderer()
+    for split in ("train", "val"):
+        (data / split).mkdir(parents=True)
+        train.render_shard(data / split / "shard_0000.npz", split, 0, 6, 0, renderer)
+    torch.manual_seed(0)
+    net = DepthJointNet(n_joints=len(DEPTH_JOINT_NAMES), hidden=16)
+    with torch.no_grad():  # BatchNorms that are far from the identity, as after training
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.uniform_(-0.2, 0.2)
+    run = tmp_path / "run"
+    run.mkdir()
+    config = {"data": str(data), "hidden": 16, "domain": True}
+    torch.save({"model": net.state_dict(), "config": config, "step": 7}, run / "best.pt")
+    onnx_path = tmp_path / "dj.onnx"
+    assert train.main(["export", "--run", str(run), "--out", str(onnx_path)]) == 0
+    out = tmp_path / "imported.pt"
+    assert train.main(["import-onnx", "--onnx", str(onnx_path), "--data", str(data), "--samples", "6",
+                       "--out", str(out)]) == 0  # fmt: skip
+    checkpoint = torch.load(out, map_location="cpu")
+    assert checkpoint["config"]["hidden"] == 16 and checkpoint["step"] == 7
+    imported = DepthJointNet(n_joints=len(DEPTH_JOINT_NAMES), hidden=16)
+    imported.load_state_dict(checkpoint["model"])
+    imported.eval()
+    net.eval()
+    rng = np.random.default_rng(1)
+    x = np.zeros((3, 2, 128, 128), np.float32)
+    x[:, 1, 20:110, 40:90] = 1.0
+    x[:, 0] = x[:, 1] * rng.normal(0.0, 0.3, (3, 128, 128)).astype(np.float32)
+    session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        original = net(torch.from_numpy(x))
+        got = imported(torch.from_numpy(x))
+    for i in range(3):
+        ref = session.run(None, {"depth_crop": x[i : i + 1]})
+        for r, g, o in zip(ref, got, original, strict=True):
+            assert np.abs(r[0] - g[i].numpy()).max() < 1e-3
+            assert np.abs(o[i].numpy() - g[i].numpy()).max() < 1e-3
+    # the first BatchNorm's statistics: those of the stem convolution's output on the training
+    # crops import-onnx draws (seed 0: a random order of the samples, then the augmentation)
+    shard = train.load_shards(data / "train", min_pixels=400)
+    draw = np.random.default_rng(0)
+    index = draw.choice(len(shard["depth"]), len(shard["depth"]), replace=False)
+    crops, *_ = train.make_batch(shard, index, draw, domain=True)
+    with torch.no_grad():
+        y = imported.stem[0][0](torch.from_numpy(crops)).double()
+    bn = imported.stem[0][1]
+    assert np.allclose(bn.running_mean.numpy(), y.mean((0, 2, 3)).numpy(), atol=1e-3)
+    assert np.allclose(bn.running_var.numpy(), y.var((0, 2, 3), unbiased=False).numpy(), rtol=1e-2, atol=1e-5)
