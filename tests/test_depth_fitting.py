@@ -450,3 +450,35 @@ def test_a_box_the_detector_finds_no_person_in_is_refused(scene):
     seg = segmenter.segment(frame)
     assert seg.found and (seg.mask & person).sum() > 0.8 * person.sum()
     assert seg.mask[150:240, 40:140].mean() < 0.05
+
+
+def test_a_thin_limb_cut_off_the_body_is_attached_and_nothing_else():
+    """A forearm seen edge-on: a diagonal line of single pixels (no two 4-connected, each too
+    small to be a component) two missing readings away from the body, 15 cm nearer. It belongs
+    to the person; a blob 3 px away but a metre nearer, and one at the body's depth 12 px away,
+    do not."""
+    k = CameraIntrinsics(320, 240, 285.0, 285.0, 159.5, 119.5)
+    depth = np.full((240, 320), 6.0, np.float32)  # a far wall, outside the person's cylinder
+    person = np.zeros((240, 320), bool)
+    person[40:120, 140:181] = True  # torso
+    person[120:230, 140:156] = True
+    person[120:230, 165:181] = True
+    depth[person] = 3.0
+    depth[60:62, 181:183] = np.nan  # the missing readings between the upper arm and the forearm
+    forearm = np.zeros_like(person)
+    for i in range(14):
+        forearm[62 + i, 183 + i] = True
+    depth[forearm] = 2.85
+    near_blob = np.zeros_like(person)
+    near_blob[100:103, 184:187] = True  # 3 px off the torso's edge, 1 m nearer
+    depth[near_blob] = 2.0
+    far_blob = np.zeros_like(person)
+    far_blob[140:143, 193:196] = True  # the body's depth, 12 px off the leg
+    depth[far_blob] = 3.0
+    without = PersonSegmenter(k, floor_finder=None, attach_reach=0).segment(depth)
+    assert without.found and not without.mask[forearm].any()  # the case: the forearm is lost
+    seg = PersonSegmenter(k, floor_finder=None).segment(depth)
+    assert seg.found
+    assert seg.mask[forearm].all()
+    assert not seg.mask[near_blob].any() and not seg.mask[far_blob].any()
+    assert (seg.mask & person).sum() / person.sum() > 0.95

@@ -247,6 +247,12 @@ class PersonSegmenter:
         floor_attempts: int = 15,
         min_floor_extent: float = 1.0,
         max_width: int | None = 320,
+        attach_reach: int = 6,
+        attach_tolerance: float = 0.25,
+        attach_behind: float = 0.25,
+        attach_min: int = 3,
+        attach_passes: int = 3,
+        attach_piece: float = 0.08,
     ):
         self.step = max(1, -(-intrinsics.width // max_width)) if max_width else 1
         self.frame_intrinsics = intrinsics
@@ -267,6 +273,9 @@ class PersonSegmenter:
         self.radius = float(radius)
         self.min_points = int(min_points)
         self.min_floor_extent = float(min_floor_extent)
+        self.attach_reach, self.attach_tolerance = int(attach_reach), float(attach_tolerance)
+        self.attach_passes, self.attach_piece = int(attach_passes), float(attach_piece)
+        self.attach_behind, self.attach_min = float(attach_behind), int(attach_min)
         self._floor_attempts = int(floor_attempts) if floor_finder is not None else 0
         self.background = BackgroundModel((intrinsics.height, intrinsics.width)) if background else None
         self.centre: np.ndarray | None = None  # tracked person centre, world frame
@@ -331,7 +340,8 @@ class PersonSegmenter:
                 candidate &= height > self.floor_tolerance
         if self.background is not None:
             candidate &= ~self.background.is_background(depth)
-        candidate &= ~depth_edges(depth)
+        edges = depth_edges(depth)
+        candidate &= ~edges
         count, labels = cv2.connectedComponents(candidate.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
         count -= 1  # the background label 0
         mask = np.zeros_like(valid)
@@ -340,11 +350,14 @@ class PersonSegmenter:
             mask, found = self._choose(depth, labels, count, fx, fy)
         if found:
             # the rims cut away as depth edges belong to the person when they are near it
+            known = self._floor_or_background(depth)
             grown = dilate(mask, 1) & valid & ~mask
             if grown.any():
                 with np.errstate(invalid="ignore"):
                     near = np.abs(depth - cv2.dilate(np.where(mask, depth, np.float32(0.0)), _SQUARE)) < 0.1
-                mask |= grown & near & (candidate | ~self._floor_or_background(depth))
+                mask |= grown & near & (candidate | ~known)
+            if self.attach_reach:
+                mask = self._attach(depth, mask, valid & ~edges & ~known)
         points, pixels = backproject(depth, self.intrinsics, mask)
         if found:
             world = points @ self.transform[:, :3].T + self.transform[:, 3]
@@ -410,6 +423,50 @@ class PersonSegmenter:
         it had here (a thing that stays put; a person who moves off it is found as usual)."""
         self._refused[seg.mask] = seg.depth[seg.mask]
         self.centre = None
+
+    def _attach(self, depth: np.ndarray, mask: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+        """``mask`` with the small pieces of ``allowed`` (8-connected, at most ``attach_piece``
+        of the mask's pixels) within ``attach_reach`` pixels of it that lie at most
+        ``attach_tolerance`` metres in front of their nearest mask pixel and ``attach_behind``
+        behind it (a wall just behind the person, not yet background, is not taken), repeated
+        from what was added
+        (``attach_passes`` times at most): the bits of a thin limb (a forearm seen edge-on, a
+        hand) that missing readings and 4-connectivity cut off the body, each too small to be a
+        component of its own. A large region (a wall or the floor not yet known as background)
+        is never crept into; ``allowed`` leaves out the far side of depth jumps, so a hand in
+        front of a wall is a piece of its own (and so is the diagonal far side here)."""
+        reach = self.attach_reach
+        rows, cols = np.nonzero(mask)
+        span = reach * self.attach_passes
+        r0, r1 = max(rows.min() - span, 0), rows.max() + span + 1
+        c0, c1 = max(cols.min() - span, 0), cols.max() + span + 1
+        window = depth[r0:r1, c0:c1]
+        inside = mask[r0:r1, c0:c1].copy()
+        free = allowed[r0:r1, c0:c1] & ~inside
+        # the far side of a jump to any of the 8 neighbours: what lies behind a limb's rim
+        nearest = cv2.erode(np.where(np.isfinite(window), window, np.float32(np.inf)), _SQUARE)
+        with np.errstate(invalid="ignore", over="ignore"):
+            free &= ~(window > nearest * 1.03 + 0.03)
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(free.view(np.uint8), connectivity=8)
+        area = stats[:, cv2.CC_STAT_AREA]
+        small = (area <= max(20, self.attach_piece * len(rows))) & (area >= self.attach_min)
+        small[0] = False
+        free &= small[labels]
+        grown = inside
+        for _ in range(self.attach_passes):
+            zone = cv2.dilate(grown.view(np.uint8), _SQUARE, iterations=reach).view(bool) & free & ~inside
+            if not zone.any():
+                break
+            near_rows, near_cols = nearest_set_pixel(inside)
+            with np.errstate(invalid="ignore"):
+                step = window - window[near_rows, near_cols]
+                grown = zone & (step > -self.attach_tolerance) & (step < self.attach_behind)
+            if not grown.any():
+                break
+            inside = inside | grown
+        out = mask.copy()
+        out[r0:r1, c0:c1] = inside
+        return out
 
     def _near_floor(self, depth: np.ndarray, height_m: float) -> np.ndarray:
         if self.floor is None:
