@@ -7,8 +7,9 @@
   pillar between the camera and the person (furniture: a stress test, not a target); mean
   joint error (mm, 17 METRIC_JOINTS, camera frame), % of joints within 10 cm (and of the
   joints the sensor saw, ``within_10cm_visible``: not behind the body's far side, an occluder
-  or the image edge) and acceleration error (mm/frame^2), with and without the prior, over the
-  fitted frames;
+  or the image edge) and acceleration error (mm/frame^2), over the fitted frames: without the
+  prior (``no_prior``), with it offline (``with_prior``) and live (``live_prior``: causal, the
+  prior ``LIVE_LAG`` frames behind);
 - ``--joints-source``: what steers the fit: ``none`` (the surface alone), ``model`` (the learned
   ``DepthJointDetector``, ``models/depth_joints.onnx``) or ``oracle`` (the render's true joints
   with seeded 3D noise, drop-outs and left/right swaps: what the tracker does with good joints);
@@ -177,7 +178,9 @@ def hidden_joints(folder: Path, truth: np.ndarray, margin: float = 0.12) -> np.n
     return hidden
 
 
-def score(folder: Path, use_prior: bool, joints_source: str = "none", overlay: Path | None = None) -> dict:
+def score(
+    folder: Path, use_prior: bool, joints_source: str = "none", overlay: Path | None = None, live: bool = False
+) -> dict:
     from videomocap.capture_depth import capture_depth
     from videomocap.metrics import METRIC_JOINTS, acceleration_error
     from videomocap.viewer.joints_json import read_joints_json
@@ -190,6 +193,7 @@ def score(folder: Path, use_prior: bool, joints_source: str = "none", overlay: P
             Path(tmp) / "t.amc",
             joints=Path(tmp) / "t.json",
             use_prior=use_prior,
+            live=live,
             progress=False,
             depth_model=False,
             joint_detector=detector,
@@ -405,12 +409,14 @@ def main() -> int:
         result["load_end"] = os.getloadavg()[0]
         print(json.dumps(result, indent=1))
         return 0
-    for use_prior in (False,) if args.no_prior_only else (False, True):
-        key = "with_prior" if use_prior else "no_prior"
+    runs = {"no_prior": (False, False), "with_prior": (True, False), "live_prior": (True, True)}
+    for key, (use_prior, live) in runs.items():
+        if args.no_prior_only and use_prior:
+            continue
         per_clip = {}
         for folder in folders:
             overlay = args.overlay / f"{folder.name}_{key}.mp4" if args.overlay else None
-            per_clip[folder.name] = score(folder, use_prior, args.joints_source, overlay)
+            per_clip[folder.name] = score(folder, use_prior, args.joints_source, overlay, live)
         fitted = [c for c in per_clip.values() if c["mean_mm"] is not None]
         weights = np.array([c["fitted"] for c in fitted], float)
         frames = np.array([c["frames"] for c in per_clip.values()], float)

@@ -189,3 +189,110 @@ def test_no_depth_model_in_the_cli(frames, tmp_path):
     intrinsics.to_json(folder / "intrinsics.json", depth_scale_m_per_unit=0.001, invalid_value=0, fps=30.0)
     assert main(["capture", str(folder), "-o", str(tmp_path / "take.amc"), "--no-depth-model", "--no-prior"]) == 0
     assert load_amc(tmp_path / "take.amc", load_asf(tmp_path / "take.asf"), fps=30).n_frames > 0
+
+
+@pytest.fixture(scope="module")
+def long_take(tmp_path_factory):
+    """40 frames (every 2nd of the bundled walk) as a depth PNG sequence: long enough for a
+    live capture to calibrate (10 frames here), stream and hold its lag."""
+    from videomocap.body import Body
+    from videomocap.skeleton import forward_kinematics
+    from videomocap.synth.cameras import Camera, look_at
+    from videomocap.synth.render import Renderer
+    from videomocap.synth.sample import scene_triangles
+    from videomocap.synth.sensor import kinect_depth
+
+    skeleton = load_asf(REPO / "videomocap/data/07.asf.gz")
+    motion = load_amc(REPO / "videomocap/data/07_01.amc.gz", skeleton).grounded()
+    dofs = motion.dofs[0:160:4]
+    body = Body.from_skeleton(skeleton)
+    centre = forward_kinematics(skeleton, dofs)[:, 0].mean(axis=0)
+    rotation, translation = look_at(centre + np.array([0.3, 0.4, 3.2]), centre)
+    intrinsics = CameraIntrinsics(320, 240, 285.0, 285.0, 159.5, 119.5)
+    camera = Camera(320, 240, 285.0, 285.0, 159.5, 119.5, rotation, translation)
+    renderer = Renderer()
+    renderer.set_body(body)
+    rng = np.random.default_rng(5)
+    scene = scene_triangles(rng, camera, centre * [1, 0, 1])
+    folder = tmp_path_factory.mktemp("long") / "seq"
+    (folder / "depth").mkdir(parents=True)
+    for t, d in enumerate(dofs):
+        out = renderer.render(camera, body.bone_transforms(d), None, scene, colour=False, parts=False)
+        cv2.imwrite(str(folder / "depth" / f"{t:06d}.png"), depth_to_units(kinect_depth(out.depth, camera.fx, rng)))
+    intrinsics.to_json(folder / "intrinsics.json", depth_scale_m_per_unit=0.001, invalid_value=0, fps=30.0)
+    return folder, len(dofs)
+
+
+class _Watching:
+    """The shipped depth joint model, with a look at the output folder at call ``at`` (what a
+    user sees mid-take) and, with ``stop``, a Ctrl-C there."""
+
+    def __init__(self, folder: Path, at: int, stop: bool = False):
+        from videomocap.depth_detection import DepthJointDetector
+
+        self.model = DepthJointDetector()
+        self.joint_names = self.model.joint_names
+        self.folder, self.at, self.stop = folder, at, stop
+        self.calls = 0
+        self.seen = None
+
+    def detect(self, depth, mask, intrinsics):
+        self.calls += 1
+        if self.calls == self.at:
+            amc = [p for p in self.folder.iterdir() if p.name.startswith(".take.amc") or "take.amc." in p.name]
+            frames = [line for p in amc for line in p.read_text().splitlines() if line.strip().isdigit()]
+            self.seen = {"asf": (self.folder / "take.asf").exists(), "amc_frames": len(frames)}
+            if self.stop:
+                raise KeyboardInterrupt
+        return self.model.detect(depth, mask, intrinsics)
+
+
+def test_live_depth_capture_streams_the_amc_through_the_online_prior(long_take, tmp_path):
+    """Live: once the lengths are calibrated the ASF is written and the AMC grows frame by frame,
+    the prior's OnlineDenoiser LIVE_LAG frames behind; what it writes is the OnlineDenoiser run
+    here over the offline capture's own fits."""
+    from videomocap.capture_depth import LIVE_LAG
+    from videomocap.fitting.depth import DepthFitSettings
+    from videomocap.prior import OnlineDenoiser, load_default
+
+    folder, n = long_take
+    settings = DepthFitSettings(calibration_frames=10)
+    live_dir, offline_dir = tmp_path / "live", tmp_path / "offline"
+    live_dir.mkdir()
+    offline_dir.mkdir()
+    watch = _Watching(live_dir, at=30)
+    summary = capture_depth(folder, live_dir / "take.amc", joints=live_dir / "take.json", live=True,
+                            progress=False, settings=settings, joint_detector=watch)  # fmt: skip
+    assert summary["live"] and summary["prior"] and summary["fitted"] >= n - 2
+    # at frame 30: the ASF is there and the AMC holds the frames up to about 30 - LIVE_LAG
+    assert watch.seen["asf"], watch.seen
+    assert 29 - LIVE_LAG - 12 <= watch.seen["amc_frames"] <= 29 - LIVE_LAG, watch.seen
+    offline = capture_depth(folder, offline_dir / "take.amc", joints=offline_dir / "take.json", use_prior=False,
+                            progress=False, settings=settings, joint_detector=_Watching(offline_dir, at=0))  # fmt: skip
+    assert offline["fitted"] == summary["fitted"]
+    skeleton = load_asf(live_dir / "take.asf")
+    other = load_asf(offline_dir / "take.asf")
+    assert np.allclose(skeleton.lengths, other.lengths, atol=1e-5)  # lengths frozen when calibrated
+    live = load_amc(live_dir / "take.amc", skeleton, fps=30).dofs
+    raw = load_amc(offline_dir / "take.amc", other, fps=30).dofs
+    fitted = np.isfinite(read_joints_json(offline_dir / "take.json").positions[:, 0, 0])
+    first = int(np.argmax(fitted))
+    assert len(live) == len(raw) == n - first
+    denoiser = OnlineDenoiser(skeleton, 30.0, load_default(), lag=LIVE_LAG)
+    expected = [denoiser.push(raw[t] if fitted[first + t] else None) for t in range(len(raw))]
+    expected = [e for e in expected if e is not None] + list(denoiser.flush())
+    assert np.allclose(np.asarray(expected), live, atol=1e-6)
+    assert not np.allclose(live, raw, atol=1e-3)  # the prior did change the motion
+
+
+def test_a_live_depth_capture_stopped_by_ctrl_c_keeps_what_it_fitted(long_take, tmp_path):
+    from videomocap.fitting.depth import DepthFitSettings
+
+    folder, _ = long_take
+    watch = _Watching(tmp_path, at=25, stop=True)
+    summary = capture_depth(folder, tmp_path / "take.amc", live=True, progress=False,
+                            settings=DepthFitSettings(calibration_frames=10), joint_detector=watch)  # fmt: skip
+    assert summary["interrupted"] and summary["frames"] == 24
+    motion = load_amc(tmp_path / "take.amc", load_asf(tmp_path / "take.asf"), fps=30)
+    assert motion.n_frames == summary["amc_frames"] > 15 and np.all(np.isfinite(motion.dofs))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["take.amc", "take.asf"]  # no temporary left

@@ -623,6 +623,10 @@ class AmcWriter:
         self._last = int(number)
         self.n_frames += 1
 
+    def flush(self) -> None:
+        """Push the frames written so far to the temporary file (a live capture's, for watchers)."""
+        self._target.file.flush()
+
     def close(self) -> None:
         self._target.commit()
 

@@ -4,8 +4,9 @@
 path of DESIGN.md's flow per frame: ``sources.open_source`` -> ``fitting.segmentation``
 (the person's points) -> the depth joint model (``detect_person``: joints, and before a track
 starts a check that the region is a person) -> ``fitting.depth.DepthFitter`` (capsule body
-on the CMU skeleton, bone lengths from the first seconds) -> the prior (offline: ``prior.denoise`` over the whole
-track; live: ``prior.OnlineDenoiser`` with a fixed lag) -> writers: AMC (streamed, atomic;
+on the CMU skeleton, bone lengths from the first seconds) -> the prior (offline: ``prior.denoise``
+over the whole track; live: ``prior.OnlineDenoiser`` with a fixed lag, the AMC written as the
+frames come once the lengths are calibrated, ``_LiveStream``) -> writers: AMC (streamed, atomic;
 Ctrl-C keeps what was fitted), the ASF with the fitted lengths, the joints JSON
 (``viewer.joints_json``: metres, camera frame) and an H.264 overlay (depth shaded, the per-frame
 fit drawn).
@@ -193,6 +194,7 @@ def capture_depth(
     base = load_asf(template or TEMPLATE_ASF)
     started = time.perf_counter()
     source = open_source(spec, **source_options)
+    stream = None
     try:
         if not source.has_depth:
             raise SourceError(f"{source.name}: no depth stream (capture_depth needs a depth source)")
@@ -200,35 +202,46 @@ def capture_depth(
         detector = joint_detector if joint_detector is not None else _depth_detector(depth_model)
         names = tuple(detector.joint_names) if detector is not None else None
         fitter = DepthFitter(base, settings=settings, joint_names=names)
-        frames = _run(source, fitter, PersonSegmenter, fit_plane_ransac, overlay, progress, max_frames, tqdm, detector)
+        stream = _LiveStream(fitter, output_amc, asf_path, fps, use_prior) if live else None
+        on_record = stream.feed if stream is not None else None
+        frames = _run(
+            source, fitter, PersonSegmenter, fit_plane_ransac, overlay, progress, max_frames, tqdm, detector, on_record
+        )
+    except BaseException:
+        if stream is not None:
+            stream.discard()
+        raise
     finally:
         source.close()
     records, interrupted, intrinsics = frames["records"], frames["interrupted"], frames["intrinsics"]
-    # the performer's lengths: frozen at the end of calibration, or now (a clip too short for it)
-    fitter.freeze_lengths()
-    skeleton = fitter.skeleton
     n = len(records)
-    dofs = np.array([r["dofs"] for r in records]) if n else np.zeros((0, base.n_dofs))
     fitted = np.array([r["fitted"] for r in records], dtype=bool)
-    prior_used = False
-    if use_prior and fitted.sum() >= 3:
-        bound = _bound_prior(skeleton)
-        if bound is not None:
-            dofs = _smooth(bound, dofs, fitted, fps, live)
-            prior_used = True
-    # the AMC: every frame from the first fitted one; without the prior an unfitted frame holds
-    # the last fitted pose
-    first = int(np.argmax(fitted)) if fitted.any() else n
-    if not prior_used:
-        for t in range(first + 1, n):
-            if not fitted[t]:
-                dofs[t] = dofs[t - 1]
-    with acclaim.AmcWriter(
-        output_amc, amc_bone_order(skeleton), comments=("#!OML:ASF " + asf_path.name, "# videomocap capture_depth")
-    ) as writer:
-        for t in range(first, n):
-            writer.write_frame(t - first + 1, amc_values(skeleton, dofs[t]))
-    save_asf(asf_path, skeleton)
+    if stream is not None:
+        dofs, prior_used = stream.finish(records)
+        skeleton = fitter.skeleton
+        first = int(np.argmax(fitted)) if fitted.any() else n
+    else:
+        # the performer's lengths: frozen at the end of calibration, or now (a clip too short for it)
+        fitter.freeze_lengths()
+        skeleton = fitter.skeleton
+        dofs = np.array([r["dofs"] for r in records]) if n else np.zeros((0, base.n_dofs))
+        prior_used = False
+        if use_prior and fitted.sum() >= 3:
+            bound = _bound_prior(skeleton)
+            if bound is not None:
+                dofs = _smooth(bound, dofs, fitted, fps)
+                prior_used = True
+        # the AMC: every frame from the first fitted one; without the prior an unfitted frame holds
+        # the last fitted pose
+        first = int(np.argmax(fitted)) if fitted.any() else n
+        if not prior_used:
+            for t in range(first + 1, n):
+                if not fitted[t]:
+                    dofs[t] = dofs[t - 1]
+        with acclaim.AmcWriter(output_amc, amc_bone_order(skeleton), comments=_amc_comments(asf_path)) as writer:
+            for t in range(first, n):
+                writer.write_frame(t - first + 1, amc_values(skeleton, dofs[t]))
+        save_asf(asf_path, skeleton)
     if joints is not None:
         from videomocap.viewer.joints_json import JointsTrack, write_joints_json
 
@@ -277,6 +290,106 @@ def capture_depth(
     )
 
 
+def _amc_comments(asf_path: Path) -> tuple[str, ...]:
+    return ("#!OML:ASF " + asf_path.name, "# videomocap capture_depth")
+
+
+LIVE_LAG = 8  # frames the live prior holds back (267 ms at 30 fps)
+
+
+class _LiveStream:
+    """Live capture's AMC, written as the frames come. The AMC needs the performer's ASF, so
+    the frames are held while the fitter calibrates the bone lengths (``calibration_frames``,
+    1.5 s at 30 fps) or competing start hypotheses may still rewrite them; then the lengths are
+    frozen, the ASF written, and from there every frame goes through the prior's
+    ``OnlineDenoiser`` (``LIVE_LAG`` frames behind; without the prior at once, an unfitted
+    frame holding the last fitted pose) into the AMC; Ctrl-C keeps them (``AmcWriter``)."""
+
+    def __init__(self, fitter, output_amc: Path, asf_path: Path, fps: float, use_prior: bool):
+        self.fitter, self.output_amc, self.asf_path = fitter, Path(output_amc), Path(asf_path)
+        self.fps, self.use_prior = float(fps), bool(use_prior)
+        self.writer = None
+        self.denoiser = None
+        self.skeleton = None
+        self.out: list = []  # per record given to the stream: the dofs written (None before the first fitted)
+        self.waiting: list[int] = []  # records pushed into the denoiser, not yet out
+        self.given = 0  # records given to the stream
+        self.first: int | None = None  # the first fitted record
+        self.last: np.ndarray | None = None
+
+    def feed(self, records: list, final: bool = False) -> None:
+        """Give the stream every record that can no longer change."""
+        if not final and (self.fitter.calibrating or self.fitter.competing):
+            return
+        while self.given < len(records):
+            record = records[self.given]
+            self.given += 1
+            self.out.append(None)
+            if self.first is None:
+                if not record["fitted"]:
+                    continue
+                self._start(len(self.out) - 1)
+            self._push(record)
+
+    def _start(self, first: int) -> None:
+        self.first = first
+        self.fitter.freeze_lengths()
+        self.skeleton = self.fitter.skeleton
+        save_asf(self.asf_path, self.skeleton)
+        bound = _bound_prior(self.skeleton) if self.use_prior else None
+        if bound is not None:
+            from videomocap.prior import OnlineDenoiser
+
+            self.denoiser = OnlineDenoiser(bound.skeleton, self.fps, bound, lag=LIVE_LAG)
+        self.writer = acclaim.AmcWriter(
+            self.output_amc, amc_bone_order(self.skeleton), comments=_amc_comments(self.asf_path)
+        )
+
+    def _push(self, record: dict) -> None:
+        t = len(self.out) - 1
+        if self.denoiser is None:
+            if record["fitted"] or self.last is None:
+                self.last = np.asarray(record["dofs"], float)
+            self._write(t, self.last)
+            return
+        self.waiting.append(t)
+        value = self.denoiser.push(np.asarray(record["dofs"], float) if record["fitted"] else None)
+        if value is not None:
+            self._write(self.waiting.pop(0), value)
+
+    def _write(self, t: int, dofs: np.ndarray) -> None:
+        self.out[t] = np.asarray(dofs, float)
+        self.writer.write_frame(t - self.first + 1, amc_values(self.skeleton, self.out[t]))
+        self.writer.flush()
+
+    def finish(self, records: list) -> tuple[np.ndarray, bool]:
+        """The rest of the take (held frames, the denoiser's lag), the AMC closed: ``(dofs (T, D)``
+        as written, raw before the first fitted frame``, whether the prior ran)``."""
+        self.feed(records, final=True)
+        if self.denoiser is not None:
+            for value in self.denoiser.flush():
+                self._write(self.waiting.pop(0), value)
+        if self.writer is not None:
+            self.writer.close()
+        else:  # nothing fitted: an empty AMC and the template's ASF, as offline
+            self.fitter.freeze_lengths()
+            self.skeleton = self.fitter.skeleton
+            with acclaim.AmcWriter(
+                self.output_amc, amc_bone_order(self.skeleton), comments=_amc_comments(self.asf_path)
+            ):
+                pass
+            save_asf(self.asf_path, self.skeleton)
+        dofs = np.array(
+            [o if o is not None else np.asarray(r["dofs"], float) for o, r in zip(self.out, records, strict=True)]
+        ).reshape(len(records), -1)
+        return dofs, self.denoiser is not None
+
+    def discard(self) -> None:
+        """An error (not Ctrl-C): no AMC is left behind."""
+        if self.writer is not None:
+            self.writer.abort()
+
+
 def detect_person(segmenter, detector, fitter, seg):
     """The detector's joints for the segmented person ``seg``: ``(seg, joints)`` (None without
     a detector or a person). Before a track starts the detection also vets the region: a mean
@@ -304,8 +417,11 @@ def _depth_detector(depth_model):
     return DepthJointDetector(path)
 
 
-def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_frames, tqdm, detector=None) -> dict:
-    """The per-frame loop; with an overlay it runs inside the mp4 encoder's image iterator."""
+def _run(
+    source, fitter, segmenter_class, floor_finder, overlay, progress, max_frames, tqdm, detector=None, on_record=None
+) -> dict:
+    """The per-frame loop; with an overlay it runs inside the mp4 encoder's image iterator.
+    ``on_record(records)`` is called after each frame (live capture's streaming output)."""
     out = {
         "records": [],
         "interrupted": False,
@@ -355,6 +471,8 @@ def _run(source, fitter, segmenter_class, floor_finder, overlay, progress, max_f
                 if settled:  # the start hypothesis that won: its fits for the frames it competed over
                     for record, fit in zip(out["records"][-len(settled) :], settled, strict=True):
                         record["dofs"], record["fitted"] = fit.dofs, fit.fitted
+                if on_record is not None:
+                    on_record(out["records"])
                 bar.update(1)
                 bar.set_postfix(fitted=sum(r["fitted"] for r in out["records"]))
                 if overlay is not None:
@@ -422,23 +540,13 @@ def _gap_lengths(fitted: np.ndarray) -> np.ndarray:
     return out
 
 
-def _smooth(bound, dofs: np.ndarray, fitted: np.ndarray, fps: float, live: bool) -> np.ndarray:
-    """The prior over the track: unfitted frames are gaps (NaN) it fills."""
-    from videomocap.prior import OnlineDenoiser, denoise_dofs
+def _smooth(bound, dofs: np.ndarray, fitted: np.ndarray, fps: float) -> np.ndarray:
+    """The prior over the whole track (offline): unfitted frames are gaps (NaN) it fills."""
+    from videomocap.prior import denoise_dofs
 
     noisy = dofs.copy()
     noisy[~fitted] = np.nan
     first = int(np.argmax(fitted))
     out = dofs.copy()
-    if not live:
-        out[first:] = denoise_dofs(bound, noisy[first:], fps)
-        return out
-    denoiser = OnlineDenoiser(bound.skeleton, fps, bound)
-    smoothed = []
-    for t in range(first, len(noisy)):
-        value = denoiser.push(None if not fitted[t] else noisy[t])
-        if value is not None:
-            smoothed.append(value)
-    smoothed += denoiser.flush()
-    out[first : first + len(smoothed)] = np.asarray(smoothed)
+    out[first:] = denoise_dofs(bound, noisy[first:], fps)
     return out

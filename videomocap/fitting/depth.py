@@ -443,6 +443,12 @@ class DepthFitter:
         return self.state.dofs is None
 
     @property
+    def competing(self) -> bool:
+        """Start hypotheses are being tracked side by side: the frames since the start may still
+        be rewritten (``pop_settled``)."""
+        return bool(self._hypotheses)
+
+    @property
     def calibrating(self) -> bool:
         return (
             self._fixed_lengths is None
