@@ -18,9 +18,9 @@ from videomocap.viewer.joints_json import read_joints_json
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def frames():
-    """Eight 320 x 240 Kinect-like depth frames (metres) of the bundled walk, and intrinsics."""
+def _walk_depths(index: slice, eye_offset, intrinsics: CameraIntrinsics, seed: int):
+    """Kinect-like depth frames (metres) of the bundled walk's frames ``index`` seen from its
+    mean root position plus ``eye_offset``: ``(skeleton, dofs, depths, rotation, translation)``."""
     from videomocap.body import Body
     from videomocap.skeleton import forward_kinematics
     from videomocap.synth.cameras import Camera, look_at
@@ -30,16 +30,15 @@ def frames():
 
     skeleton = load_asf(REPO / "videomocap/data/07.asf.gz")
     motion = load_amc(REPO / "videomocap/data/07_01.amc.gz", skeleton).grounded()
-    dofs = motion.dofs[0:64:8]
+    dofs = motion.dofs[index]
     body = Body.from_skeleton(skeleton)
     centre = forward_kinematics(skeleton, dofs)[:, 0].mean(axis=0)
-    rotation, translation = look_at(centre + np.array([0.3, 0.4, 3.0]), centre)
-    fov = (2 * np.arctan(160 / 290.0), 2 * np.arctan(120 / 290.0))
-    intrinsics = CameraIntrinsics.from_fov(320, 240, *fov)
-    camera = Camera(320, 240, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, rotation, translation)
+    rotation, translation = look_at(centre + np.asarray(eye_offset), centre)
+    k = intrinsics
+    camera = Camera(k.width, k.height, k.fx, k.fy, k.cx, k.cy, rotation, translation)
     renderer = Renderer()
     renderer.set_body(body)
-    rng = np.random.default_rng(11)
+    rng = np.random.default_rng(seed)
     scene = scene_triangles(rng, camera, centre * [1, 0, 1])
     depths = [
         kinect_depth(
@@ -49,6 +48,17 @@ def frames():
         )
         for d in dofs
     ]
+    return skeleton, dofs, depths, rotation, translation
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """Eight 320 x 240 Kinect-like depth frames (metres) of the bundled walk, and intrinsics."""
+    from videomocap.skeleton import forward_kinematics
+
+    fov = (2 * np.arctan(160 / 290.0), 2 * np.arctan(120 / 290.0))
+    intrinsics = CameraIntrinsics.from_fov(320, 240, *fov)
+    skeleton, dofs, depths, rotation, translation = _walk_depths(slice(0, 64, 8), [0.3, 0.4, 3.0], intrinsics, 11)
     joints = forward_kinematics(skeleton, dofs) @ rotation.T + translation  # (T, J, 3) camera frame
     return depths, intrinsics, fov, (skeleton.names, joints)
 
@@ -193,34 +203,16 @@ def test_no_depth_model_in_the_cli(frames, tmp_path):
 
 @pytest.fixture(scope="module")
 def long_take(tmp_path_factory):
-    """40 frames (every 2nd of the bundled walk) as a depth PNG sequence: long enough for a
+    """40 frames (every 4th of the bundled walk) as a depth PNG sequence: long enough for a
     live capture to calibrate (10 frames here), stream and hold its lag."""
-    from videomocap.body import Body
-    from videomocap.skeleton import forward_kinematics
-    from videomocap.synth.cameras import Camera, look_at
-    from videomocap.synth.render import Renderer
-    from videomocap.synth.sample import scene_triangles
-    from videomocap.synth.sensor import kinect_depth
-
-    skeleton = load_asf(REPO / "videomocap/data/07.asf.gz")
-    motion = load_amc(REPO / "videomocap/data/07_01.amc.gz", skeleton).grounded()
-    dofs = motion.dofs[0:160:4]
-    body = Body.from_skeleton(skeleton)
-    centre = forward_kinematics(skeleton, dofs)[:, 0].mean(axis=0)
-    rotation, translation = look_at(centre + np.array([0.3, 0.4, 3.2]), centre)
     intrinsics = CameraIntrinsics(320, 240, 285.0, 285.0, 159.5, 119.5)
-    camera = Camera(320, 240, 285.0, 285.0, 159.5, 119.5, rotation, translation)
-    renderer = Renderer()
-    renderer.set_body(body)
-    rng = np.random.default_rng(5)
-    scene = scene_triangles(rng, camera, centre * [1, 0, 1])
+    _, _, depths, _, _ = _walk_depths(slice(0, 160, 4), [0.3, 0.4, 3.2], intrinsics, 5)
     folder = tmp_path_factory.mktemp("long") / "seq"
     (folder / "depth").mkdir(parents=True)
-    for t, d in enumerate(dofs):
-        out = renderer.render(camera, body.bone_transforms(d), None, scene, colour=False, parts=False)
-        cv2.imwrite(str(folder / "depth" / f"{t:06d}.png"), depth_to_units(kinect_depth(out.depth, camera.fx, rng)))
+    for t, depth in enumerate(depths):
+        cv2.imwrite(str(folder / "depth" / f"{t:06d}.png"), depth_to_units(depth))
     intrinsics.to_json(folder / "intrinsics.json", depth_scale_m_per_unit=0.001, invalid_value=0, fps=30.0)
-    return folder, len(dofs)
+    return folder, len(depths)
 
 
 class _Watching:
