@@ -229,7 +229,8 @@ class PersonSegmenter:
     background model. ``radius``: metres around the tracked person (horizontally) that belong
     to them. ``min_points``: the fewest pixels a person may have. ``min_floor_extent``: metres
     a floor's inliers spread across or along the view, and half that the other way (more than
-    a person's feet).
+    a person's feet). ``attach_*``: how the small pieces of a thin limb cut off the body are
+    attached (``_attach``; ``attach_reach=0`` never).
     ``max_width``: frames wider than this are segmented (and fitted) on every ``step``-th pixel
     (640 x 480 at 320 x 240: the fitter uses a few hundred points either way); ``intrinsics``
     is then the subsampled image's.
@@ -249,7 +250,6 @@ class PersonSegmenter:
         max_width: int | None = 320,
         attach_reach: int = 6,
         attach_tolerance: float = 0.25,
-        attach_behind: float = 0.25,
         attach_min: int = 3,
         attach_passes: int = 3,
         attach_piece: float = 0.08,
@@ -275,7 +275,7 @@ class PersonSegmenter:
         self.min_floor_extent = float(min_floor_extent)
         self.attach_reach, self.attach_tolerance = int(attach_reach), float(attach_tolerance)
         self.attach_passes, self.attach_piece = int(attach_passes), float(attach_piece)
-        self.attach_behind, self.attach_min = float(attach_behind), int(attach_min)
+        self.attach_min = int(attach_min)
         self._floor_attempts = int(floor_attempts) if floor_finder is not None else 0
         self.background = BackgroundModel((intrinsics.height, intrinsics.width)) if background else None
         self.centre: np.ndarray | None = None  # tracked person centre, world frame
@@ -425,16 +425,14 @@ class PersonSegmenter:
         self.centre = None
 
     def _attach(self, depth: np.ndarray, mask: np.ndarray, allowed: np.ndarray) -> np.ndarray:
-        """``mask`` with the small pieces of ``allowed`` (8-connected, at most ``attach_piece``
-        of the mask's pixels) within ``attach_reach`` pixels of it that lie at most
-        ``attach_tolerance`` metres in front of their nearest mask pixel and ``attach_behind``
-        behind it (a wall just behind the person, not yet background, is not taken), repeated
-        from what was added
-        (``attach_passes`` times at most): the bits of a thin limb (a forearm seen edge-on, a
-        hand) that missing readings and 4-connectivity cut off the body, each too small to be a
-        component of its own. A large region (a wall or the floor not yet known as background)
-        is never crept into; ``allowed`` leaves out the far side of depth jumps, so a hand in
-        front of a wall is a piece of its own (and so is the diagonal far side here)."""
+        """``mask`` with the bits of a thin limb (a forearm seen edge-on, a hand) that missing
+        readings and 4-connectivity cut off the body, each too small to be a component of its
+        own: the pieces of ``allowed`` (8-connected, ``attach_min`` pixels to ``attach_piece``
+        of the mask's) within ``attach_reach`` pixels of the mask whose depth is within
+        ``attach_tolerance`` metres of their nearest mask pixel's, repeated from what was added
+        (``attach_passes`` times at most). A large region (a wall or the floor not yet known as
+        background) and lone speckles are never taken; ``allowed`` and the far side of any
+        8-neighbour depth jump are left out, so a hand in front of a wall is a piece of its own."""
         reach = self.attach_reach
         rows, cols = np.nonzero(mask)
         span = reach * self.attach_passes
@@ -447,7 +445,7 @@ class PersonSegmenter:
         nearest = cv2.erode(np.where(np.isfinite(window), window, np.float32(np.inf)), _SQUARE)
         with np.errstate(invalid="ignore", over="ignore"):
             free &= ~(window > nearest * 1.03 + 0.03)
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(free.view(np.uint8), connectivity=8)
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(free.view(np.uint8), connectivity=8)
         area = stats[:, cv2.CC_STAT_AREA]
         small = (area <= max(20, self.attach_piece * len(rows))) & (area >= self.attach_min)
         small[0] = False
@@ -460,7 +458,7 @@ class PersonSegmenter:
             near_rows, near_cols = nearest_set_pixel(inside)
             with np.errstate(invalid="ignore"):
                 step = window - window[near_rows, near_cols]
-                grown = zone & (step > -self.attach_tolerance) & (step < self.attach_behind)
+                grown = zone & (np.abs(step) < self.attach_tolerance)
             if not grown.any():
                 break
             inside = inside | grown
