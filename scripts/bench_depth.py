@@ -13,8 +13,10 @@
 - ``--joints-source``: what steers the fit: ``none`` (the surface alone), ``model`` (the learned
   ``DepthJointDetector``, ``models/depth_joints.onnx``) or ``oracle`` (the render's true joints
   with seeded 3D noise, drop-outs and left/right swaps: what the tracker does with good joints);
-- real: the Kinect v1 depth of ``real/depth`` (UTD-MHAD): fps, fraction of frames fitted and the
-  spread of the frozen bone lengths across sequences of the same subject (mm);
+- real: the Kinect v1 depth of ``real/depth`` (UTD-MHAD): fps, fraction of frames fitted, the
+  spread of the frozen bone lengths across sequences of the same subject (mm), the distance to
+  the Kinect SDK's skeleton, and how often the fit and the SDK face the camera (every
+  UTD-MHAD performer does: front/back confusion);
 - speed: the per-frame path (segmentation + joints + fit), wall fps and CPU ms per frame: of
   every capture above (``cpu_ms_per_frame``, all frames) and of the second clip alone at
   320 x 240 and upsampled to 640 x 480 (``speed``, all frames but the first).
@@ -299,6 +301,19 @@ SDK_TO_ASF = {
 }
 
 
+def _faces_camera(joints: np.ndarray, names: list[str]) -> np.ndarray:
+    """``(T,) bool``: does the skeleton ``joints (T, J, 3)`` (camera frame, joints named
+    ``names``: ASF or Kinect SDK) face the camera: its left hip and shoulder to the right (+x)
+    of the right ones."""
+    pairs = (("lhipjoint", "rhipjoint"), ("lclavicle", "rclavicle"), ("left_hip", "right_hip"))
+    pairs += (("left_shoulder", "right_shoulder"),)
+    across = np.zeros(len(joints))
+    for left, right in pairs:
+        if left in names and right in names:
+            across += joints[:, names.index(left), 0] - joints[:, names.index(right), 0]
+    return across > 0
+
+
 def real(limit: int, joints_source: str = "none", overlay: Path | None = None) -> dict:
     """The UTD-MHAD Kinect v1 sequences: fps, fraction fitted, length spread per subject, and the
     distance to the Kinect SDK's own skeleton (an estimate, not ground truth: a different joint
@@ -307,7 +322,7 @@ def real(limit: int, joints_source: str = "none", overlay: Path | None = None) -
     from videomocap.viewer.joints_json import read_joints_json
 
     folders = sorted((DATA / "real" / "depth").glob("utdmhad_*"))[:limit]
-    per, lengths, sdk_errors = [], {}, []
+    per, lengths, sdk_errors, facing = [], {}, [], []
     with tempfile.TemporaryDirectory() as tmp:
         for folder in folders:
             summary = capture_depth(
@@ -331,6 +346,10 @@ def real(limit: int, joints_source: str = "none", overlay: Path | None = None) -
             error = np.linalg.norm(ours[:n] - theirs[:n], axis=-1)
             ok = np.isfinite(error)
             sdk_errors.append(error[ok])
+            fitted = np.isfinite(ours[:n, 0, 0])
+            ours_facing = _faces_camera(ours[:n][fitted], list(SDK_TO_ASF.values()))
+            sdk_facing = _faces_camera(theirs[:n][fitted], list(SDK_TO_ASF))
+            facing.append((ours_facing, sdk_facing))
             subject = folder.name.split("_")[2]
             legs = summary["bone_lengths_m"]
             lengths.setdefault(subject, []).append(
@@ -343,6 +362,8 @@ def real(limit: int, joints_source: str = "none", overlay: Path | None = None) -
                     "fraction_fitted": round(summary["fraction_fitted"], 3),
                     "fps": summary["fps"],
                     "vs_kinect_sdk_mm": round(float(1e3 * error[ok].mean()), 1) if ok.any() else None,
+                    "facing_camera": round(float(ours_facing.mean()), 3) if len(ours_facing) else None,
+                    "sdk_facing_camera": round(float(sdk_facing.mean()), 3) if len(sdk_facing) else None,
                 }
             )
     spread = [np.std(np.array(v), axis=0).mean() * 1e3 for v in lengths.values() if len(v) > 1]
@@ -354,6 +375,9 @@ def real(limit: int, joints_source: str = "none", overlay: Path | None = None) -
         "vs_kinect_sdk_mm": float(1e3 * errors.mean()) if len(errors) else None,
         "vs_kinect_sdk_within_10cm": float((errors < 0.1).mean()) if len(errors) else None,
         "bone_length_spread_mm_same_subject": float(np.mean(spread)) if spread else None,
+        # the fraction of fitted frames whose skeleton faces the camera (front/back confusion)
+        "facing_camera": float(np.concatenate([f for f, _ in facing]).mean()) if facing else None,
+        "sdk_facing_camera": float(np.concatenate([f for _, f in facing]).mean()) if facing else None,
         "note": "lengths are frozen after calibration, so within a sequence they do not change; "
         "the spread is the std across sequences of one subject (femur, tibia, humerus, radius, "
         "thorax), averaged; the SDK comparison is agreement with another tracker",
