@@ -246,8 +246,11 @@ class DepthFitSettings:
     joint_ik_iterations: int = 2
     # a start by IK tries the detector's labels and their mirror (the person facing the other
     # way: depth alone barely tells front from back); the clearly cheaper one wins, else the one
-    # facing the camera (as the Kinect SDK assumes): ``facing_margin`` relative cost
-    facing_margin: float = 0.1
+    # facing the camera (as the Kinect SDK assumes): ``facing_margin`` relative cost. 0.25: the
+    # widest that keeps every val start right (a true back view there costs at least 1.40 x
+    # less than its mirror; 0.3 broke 02_05); the detector, trained on synthetic depth only,
+    # often prefers the back view of a real performer who faces the sensor by 10-30 %
+    facing_margin: float = 0.25
     # with joints the surface terms only refine: fewer points and iterations per tracked frame
     joint_points: int = 200
     joint_iterations: int = 3
