@@ -48,7 +48,7 @@ class DepthCaptureSummary(dict):
         fps = f", {self['fps']:.1f} frames/s" if self["fps"] else ""
         return (
             f"{self['fitted']}/{self['frames']} depth frames fitted{fps}; {self['amc_frames']} AMC frames"
-            f"{', prior' if self['prior'] else ''}{how}"
+            f"{', prior' if self['prior'] else ''}{', live' if self['live'] else ''}{how}"
         )
 
     @property
