@@ -444,21 +444,38 @@ def train_command(config: dict) -> str:
 
 
 def init_chain(config: dict) -> list[dict]:
-    """The configs of the runs this one started from (``--init``), oldest first, then its own."""
+    """The configs of the runs this one started from (``--init``), oldest first, then its own.
+    The chain ends at a checkpoint ``import-onnx`` made (its config says ``imported_from``, and
+    the commands before it) or at one no longer on disk."""
     chain = [config]
-    while chain[0].get("init"):
+    while chain[0].get("init") and not chain[0].get("imported_from"):
         parent = Path(chain[0]["init"])
         found = parent.parent / "config.json" if parent.name == "best.pt" else None
-        if found is None or not found.exists():
-            import torch
-
-            found_config = torch.load(parent, map_location="cpu").get("config")
-            if not found_config:
-                break
-            chain.insert(0, found_config)
-        else:
+        if found is not None and found.exists():
             chain.insert(0, json.loads(found.read_text()))
+            continue
+        if not parent.exists():
+            break
+        import torch
+
+        found_config = torch.load(parent, map_location="cpu").get("config")
+        if not found_config:
+            break
+        chain.insert(0, found_config)
     return chain
+
+
+def chain_commands(chain: list[dict], data_commands: list[str]) -> list[str]:
+    """The commands that made a run: those recorded before an imported start and its import,
+    the ``render`` commands of its data (``data_commands``), then each ``train``."""
+    commands = []
+    first = chain[0].get("imported_from")
+    if first:
+        commands += list(first.get("commands", []))
+        commands.append(f"scripts/train_depth_joints.py import-onnx --onnx {first['onnx']} --out {chain[1]['init']}"
+                        f"  # sha256 {first['sha256']}")  # fmt: skip
+        chain = chain[1:]
+    return commands + list(data_commands) + [train_command(c) for c in chain]
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -542,10 +559,7 @@ def cmd_export(args: argparse.Namespace) -> int:
                 split: sorted(p.name for p in (Path(config["data"]) / split).glob("shard_*.npz")) for split in SPLITS
             },
             "commands": [
-                "scripts/train_depth_joints.py render --split val --shards 0:2",
-                "scripts/train_depth_joints.py render --split train --shards 0:40 and --shards 40:80 alongside "
-                "(stopped when the shards listed here were done)",
-                *[train_command(c) for c in init_chain(config)],
+                *chain_commands(init_chain(config), args.data_commands),
                 f"scripts/train_depth_joints.py export --run {args.run} --out {args.out}",
             ],
         },
@@ -658,7 +672,11 @@ def cmd_import(args: argparse.Namespace) -> int:
     diff = max(float(np.abs(r - g.numpy()).max()) for r, g in zip(ref, got, strict=True))
     if diff > 1e-3:
         raise ValueError(f"{args.onnx}: the imported network differs from onnxruntime by {diff:.2g}")
-    config["imported_from"] = {"onnx": str(args.onnx), "sha256": sidecar["sha256"]}
+    config["imported_from"] = {
+        "onnx": str(args.onnx),
+        "sha256": sidecar["sha256"],
+        "commands": sidecar["training"].get("commands", []),
+    }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out, suffix=".pt") as tmp:
@@ -702,6 +720,12 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--out", default=str(REPO / "models" / "depth_joints.onnx"))
     e.add_argument("--figures", help="a bench_depth_joints.py JSON to record in the sidecar")
     e.add_argument("--note", help="how the run went (stopped early, ...), recorded in the sidecar")
+    e.add_argument(
+        "--data-command",
+        dest="data_commands",
+        action="append",
+        help="a render command that made the run's shards (repeatable; default: val 0:2, train 0:40 and 40:80)",
+    )
     i = sub.add_parser("import-onnx")
     i.add_argument("--onnx", default=str(REPO / "models" / "depth_joints.onnx"))
     i.add_argument("--data", default=str(REPO / "build" / "depthnet" / "data"))
@@ -709,6 +733,12 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("--samples", type=int, default=512)
     i.add_argument("--out", required=True, help="the checkpoint (.pt) to write")
     args = parser.parse_args(argv)
+    if args.command == "export" and not args.data_commands:
+        args.data_commands = [
+            "scripts/train_depth_joints.py render --split val --shards 0:2",
+            "scripts/train_depth_joints.py render --split train --shards 0:40 and --shards 40:80 alongside "
+            "(stopped when the shards listed here were done)",
+        ]
     commands = {"render": cmd_render, "train": cmd_train, "export": cmd_export, "import-onnx": cmd_import}
     return commands[args.command](args)
 

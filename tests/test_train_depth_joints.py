@@ -3,6 +3,7 @@ real CMU clips, its occluders and its loader, checked against the samples' own g
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -122,3 +123,10 @@ def test_a_shipped_onnx_imports_back_into_a_checkpoint_that_computes_it(tmp_path
     bn = imported.stem[0][1]
     assert np.allclose(bn.running_mean.numpy(), y.mean((0, 2, 3)).numpy(), atol=1e-3)
     assert np.allclose(bn.running_var.numpy(), y.var((0, 2, 3), unbiased=False).numpy(), rtol=1e-2, atol=1e-5)
+    # a run started from the imported checkpoint records the history before the import
+    shipped_commands = json.loads(onnx_path.with_suffix(".json").read_text())["training"]["commands"]
+    run_config = {"data": str(data), "init": str(out), "minutes": 1.0}
+    commands = train.chain_commands(train.init_chain(run_config), ["render the new shards"])
+    assert commands[: len(shipped_commands)] == shipped_commands
+    assert commands[len(shipped_commands)].startswith("scripts/train_depth_joints.py import-onnx")
+    assert commands[-2:] == ["render the new shards", train.train_command(run_config)]

@@ -30,9 +30,10 @@ from videomocap.skeleton import Skeleton, amc_bone_order, forward_kinematics, lo
 
 TEMPLATE_ASF = Path(__file__).resolve().parent / "data" / "07.asf.gz"
 DEPTH_MODEL = Path(__file__).resolve().parents[1] / "models" / "depth_joints.onnx"  # the shipped detector
-# a track starts only on a region the depth joint model finds a person in (mean joint confidence;
-# synthetic people 0.5-0.6, partly hidden ones >= 0.2, a box alone 0.03)
-MIN_PERSON_CONFIDENCE = 0.08
+# a track starts only on a region the depth joint model finds a person in (mean joint confidence,
+# shipped model: a box alone 0.085; segmented val people >= 0.25, real UTD-MHAD people >= 0.32;
+# 0.08 or 0.15 give the same val and occluded-val results)
+MIN_PERSON_CONFIDENCE = 0.15
 
 _LEFT = (70, 160, 255)
 _RIGHT = (255, 110, 70)
