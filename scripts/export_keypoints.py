@@ -68,7 +68,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--attempts", help="JSON list of the earlier attempts and what each measured")
     parser.add_argument("--before", action="append", default=[], help="checkpoint whose training run came first "
                         "(--init chains): its command and evals are recorded too")
+    parser.add_argument("--data-command", dest="data_commands", action="append",
+                        help="a render_keypoint_shard.py command that made the synthetic shards (repeatable; "
+                             "default: the val shard seed 2 and the train shards seed 1)")
+    parser.add_argument("--history", help="the sidecar of the model this one was fine-tuned from: its runs go "
+                        "into earlier_runs")
     args = parser.parse_args(argv)
+    if not args.data_commands:
+        args.data_commands = [
+            "python scripts/render_keypoint_shard.py --split val --subjects 03,17,29 --count 600 --seed 2 "
+            "-o build/kp_synth/val",
+            "python scripts/render_keypoint_shard.py --split train --count 8000 --seed 1 -o build/kp_synth/train",
+        ]
     state = torch.load(args.checkpoint, weights_only=True)
     config = state["config"]
     net = build_model(config)
@@ -106,6 +117,13 @@ def main(argv: list[str] | None = None) -> int:
         b_evals = [json.loads(x) for x in b_log.read_text().splitlines() if '"eval"' in x] if b_log.exists() else []
         earlier.append({"checkpoint": before, "command": "OMP_WAIT_POLICY=PASSIVE python " + " ".join(
             config_argv(b["config"])), "step": b.get("step"), "selected_eval": b.get("record"), "evals": b_evals})
+    if args.history:  # the runs before: the earlier model's own history, then its final run
+        past = json.loads(Path(args.history).read_text())
+        training = past["training"]
+        earlier = [*training.get("earlier_runs", []), {
+            "checkpoint": f"{args.history} (sha256 {past.get('sha256')})", "command": training.get("command"),
+            "step": training.get("step"), "selected_eval": training.get("selected_eval"),
+            "evals": training.get("evals", [])}, *earlier]
     sidecar = {
         "what": "videomocap 2D keypoint network: ShuffleNetV2 (0.5x widths, hand-written, no pretrained weights) "
                 f"+ {'heatmap (stride 8)' if heatmap else 'SimCC'} head; one person per crop",
@@ -123,10 +141,8 @@ def main(argv: list[str] | None = None) -> int:
         "parameters": int(sum(p.numel() for p in net.parameters())),
         "onnxruntime_vs_torch_max_abs": diff,
         "training": {
-            "command": "python scripts/render_keypoint_shard.py --split val --subjects 03,17,29 --count 600 "
-                       "--seed 2 -o build/kp_synth/val && python scripts/render_keypoint_shard.py --split train "
-                       "--count 8000 --seed 1 -o build/kp_synth/train && OMP_WAIT_POLICY=PASSIVE python "
-                       + " ".join(config_argv(config)),
+            "command": " && ".join([*args.data_commands, "OMP_WAIT_POLICY=PASSIVE python "
+                                    + " ".join(config_argv(config))]),
             "earlier_runs": earlier,
             "config": config, "step": state.get("step"), "selected_by": "LSP val PCK@0.2 (real_train/lsp val)",
             "selected_eval": state.get("record"), "evals": evals,
