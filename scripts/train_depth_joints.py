@@ -610,7 +610,9 @@ def cmd_import(args: argparse.Namespace) -> int:
         if node.op_type != "Conv":
             continue
         name = _scope_module(node.name)
-        conv = modules[name]
+        conv = modules.get(name)
+        if not isinstance(conv, torch.nn.Conv2d):
+            raise ValueError(f"{args.onnx}: {node.name} has no convolution {name!r} in DepthJointNet")
         w = torch.from_numpy(weights[node.input[1]].copy())
         if tuple(conv.weight.shape) != tuple(w.shape):
             raise ValueError(
