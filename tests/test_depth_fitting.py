@@ -71,6 +71,14 @@ def test_depth_edges_mark_the_far_side_of_a_jump():
     depth[:, :3] = 1.0
     edges = depth_edges(depth)
     assert edges[:, 3].all() and not edges[:, 2].any() and edges.sum() == 4
+    assert np.array_equal(depth_edges(depth, neighbours=8), edges)  # a straight jump: the same
+    corner = np.full((5, 5), 3.0, np.float32)
+    corner[2, 2] = 1.0  # a near point: its 8 neighbours are the far side, 4 of them diagonally
+    ring = np.zeros((5, 5), bool)
+    ring[1:4, 1:4] = True
+    ring[2, 2] = False
+    assert np.array_equal(depth_edges(corner, neighbours=8), ring)
+    assert depth_edges(corner).sum() == 4 and not depth_edges(corner)[1, 1]
 
 
 def test_ransac_plane_finds_a_tilted_plane():

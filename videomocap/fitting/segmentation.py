@@ -132,10 +132,17 @@ def nearest_set_pixel(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lookup_rows[labels], lookup_cols[labels]
 
 
-def depth_edges(depth: np.ndarray, relative: float = 0.03, absolute: float = 0.03) -> np.ndarray:
-    """Pixels ``(H, W) bool`` at a depth jump to a 4-neighbour larger than
-    ``absolute + relative * z`` metres (or next to a missing reading)."""
+def depth_edges(depth: np.ndarray, relative: float = 0.03, absolute: float = 0.03, neighbours: int = 4) -> np.ndarray:
+    """Pixels ``(H, W) bool`` at a depth jump to a 4-neighbour (``neighbours=8``: any of the 8)
+    larger than ``absolute + relative * z`` metres (or next to a missing reading), on the jump's
+    far side: the near object keeps its rim."""
     z = np.where(np.isfinite(depth), depth, np.inf)
+    if neighbours == 8:  # further than the nearest of the 3 x 3 around by more than the step
+        nearest = cv2.erode(z.astype(np.float32), _SQUARE)
+        with np.errstate(invalid="ignore", over="ignore"):
+            return z > nearest * (1.0 + relative) + absolute
+    if neighbours != 4:
+        raise ValueError(f"neighbours must be 4 or 8, got {neighbours}")
     edge = np.zeros(depth.shape, dtype=bool)
     with np.errstate(invalid="ignore"):
         steps = (
@@ -440,11 +447,8 @@ class PersonSegmenter:
         c0, c1 = max(cols.min() - span, 0), cols.max() + span + 1
         window = depth[r0:r1, c0:c1]
         inside = mask[r0:r1, c0:c1].copy()
-        free = allowed[r0:r1, c0:c1] & ~inside
-        # the far side of a jump to any of the 8 neighbours: what lies behind a limb's rim
-        nearest = cv2.erode(np.where(np.isfinite(window), window, np.float32(np.inf)), _SQUARE)
-        with np.errstate(invalid="ignore", over="ignore"):
-            free &= ~(window > nearest * 1.03 + 0.03)
+        # not the far side of a jump to any of the 8 neighbours: what lies behind a limb's rim
+        free = allowed[r0:r1, c0:c1] & ~inside & ~depth_edges(window, neighbours=8)
         _, labels, stats, _ = cv2.connectedComponentsWithStats(free.view(np.uint8), connectivity=8)
         area = stats[:, cv2.CC_STAT_AREA]
         small = (area <= max(20, self.attach_piece * len(rows))) & (area >= self.attach_min)
