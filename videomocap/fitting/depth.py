@@ -400,12 +400,11 @@ class DepthFitter:
         use = [k for k, name in enumerate(joint_names) if name in JOINT_TERM_BONES]
         self._joint_use = np.array(use, dtype=int)
         self._joint_bones = np.array([s.index(joint_names[k]) for k in use], dtype=int)
-        # per joint-term slot, the slot of its mirror joint (lfemur <-> rfemur; itself if none)
-        slot_of = {s.names[b]: n for n, b in enumerate(self._joint_bones)}
-        mirror = [{"l": "r", "r": "l"}.get(s.names[b][0], "") + s.names[b][1:] for b in self._joint_bones]
-        self._mirror_slot = np.array([slot_of.get(m, n) for n, m in enumerate(mirror)])
         self._length_chains = self._chains(set(self._joint_bones.tolist()))
         position = {joint_names[k]: n for n, k in enumerate(use)}
+        # per joint-term slot, the slot of its mirror joint (lfemur <-> rfemur; itself if none)
+        mirror = [{"l": "r", "r": "l"}.get(joint_names[k][0], "") + joint_names[k][1:] for k in use]
+        self._mirror_slot = np.array([position.get(m, n) for n, m in enumerate(mirror)], dtype=int)
         self._joint_swaps = []
         for group in SWAP_GROUPS:
             pairs = [
@@ -1201,8 +1200,7 @@ class DepthFitter:
             pick = tries[1] if facing[1] and not facing[0] else tries[0]
         cost, mirrored, x, rms, attempt = pick
         ctx.update(attempt)
-        self.state.mirrored = mirrored
-        self.state.velocity = np.zeros(len(self.active))
+        self.state.mirrored = mirrored  # (each start already zeroed the velocity)
         return x, cost, rms
 
     def _initialise_from_joints(self, ctx):

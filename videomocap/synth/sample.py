@@ -99,6 +99,11 @@ def crop_around(camera: Camera, pixels: np.ndarray, rng: np.random.Generator, wi
     return camera.cropped(cx - bw / 2, cy - bh / 2, bw, bh, width, height)
 
 
+def _quad_triangles(quads: list[np.ndarray]) -> np.ndarray:
+    """``(2 N, 3, 3)``: each quad ``(4, 3)`` (corners in order) as two triangles."""
+    return np.asarray([q[list(t)] for q in quads for t in ((0, 1, 2), (0, 2, 3))])
+
+
 def scene_triangles(rng: np.random.Generator, camera: Camera, person: np.ndarray) -> np.ndarray:
     """A room for depth renders ``(N, 3, 3)`` metres: the floor (y = 0) and a wall 0.5-3 m behind
     the person across the view (sometimes a second, side wall)."""
@@ -120,10 +125,7 @@ def scene_triangles(rng: np.random.Generator, camera: Camera, person: np.ndarray
             corner = centre + side * rng.uniform(1.0, 3.0) * rng.choice([-1, 1])
             far = corner - back * size
             quads.append(np.array([corner, far, far + up, corner + up]))
-    triangles = []
-    for q in quads:
-        triangles += [q[[0, 1, 2]], q[[0, 2, 3]]]
-    return np.asarray(triangles)
+    return _quad_triangles(quads)
 
 
 def occluder_triangles(rng: np.random.Generator, camera: Camera, person: np.ndarray) -> np.ndarray:
@@ -149,10 +151,7 @@ def occluder_triangles(rng: np.random.Generator, camera: Camera, person: np.ndar
     corners = [centre - a - b, centre + a - b, centre + a + b, centre - a + b]  # on the floor
     quads = [np.array([corners[k], corners[(k + 1) % 4], corners[(k + 1) % 4] + up, corners[k] + up]) for k in range(4)]
     quads.append(np.array([c + up for c in corners]))  # the top
-    triangles = []
-    for q in quads:
-        triangles += [q[[0, 1, 2]], q[[0, 2, 3]]]
-    return np.asarray(triangles)
+    return _quad_triangles(quads)
 
 
 def render_colour(renderer: Renderer, body: Body, dofs: np.ndarray, camera: Camera, rng: np.random.Generator,
