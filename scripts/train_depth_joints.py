@@ -48,6 +48,7 @@ SPLITS = {
 }
 TEST_SUBJECTS = ("03", "17", "29")
 SPLIT_CODE = {"train": 1, "val": 2}
+MIN_BODY_PIXELS = 400  # a training sample with fewer visible body pixels (nearly all occluded) is left out
 
 
 def split_clips(split: str) -> list[tuple[str, str, float]]:
@@ -382,7 +383,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if step % 500 == 0:  # pick up shards the renderer finished meanwhile
             n_files = len(list((Path(args.data) / "train").glob("shard_*.npz")))
             if n_files != loaded:
-                train = load_shards(Path(args.data) / "train", min_pixels=400)
+                train = load_shards(Path(args.data) / "train", min_pixels=MIN_BODY_PIXELS)
                 loaded = n_files
         lr = args.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, elapsed / budget)))
         if step < args.warmup:
@@ -635,7 +636,7 @@ def cmd_import(args: argparse.Namespace) -> int:
             bn.bias.copy_(b)
         folded.append((conv, bn, b))
     net.eval()
-    train = load_shards(Path(args.data) / "train", limit=args.shards, min_pixels=400)
+    train = load_shards(Path(args.data) / "train", limit=args.shards, min_pixels=MIN_BODY_PIXELS)
     rng = np.random.default_rng(0)
     index = rng.choice(len(train["depth"]), min(args.samples, len(train["depth"])), replace=False)
     x, *_ = make_batch(train, index, rng, domain=bool(config.get("domain")))

@@ -114,7 +114,7 @@ def test_a_shipped_onnx_imports_back_into_a_checkpoint_that_computes_it(tmp_path
             assert np.abs(o[i].numpy() - g[i].numpy()).max() < 1e-3
     # the first BatchNorm's statistics: those of the stem convolution's output on the training
     # crops import-onnx draws (seed 0: a random order of the samples, then the augmentation)
-    shard = train.load_shards(data / "train", min_pixels=400)
+    shard = train.load_shards(data / "train", min_pixels=train.MIN_BODY_PIXELS)
     draw = np.random.default_rng(0)
     index = draw.choice(len(shard["depth"]), len(shard["depth"]), replace=False)
     crops, *_ = train.make_batch(shard, index, draw, domain=True)
