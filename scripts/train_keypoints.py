@@ -3,14 +3,15 @@
 ``python scripts/train_keypoints.py --out build/kp_train --minutes 70`` trains on the real
 annotated photographs of ``real_train`` (train splits; mapped by name, Buffy with a left/right
 symmetric loss) mixed with pre-rendered synthetic crops (``scripts/render_keypoint_shard.py``
-shards under ``build/kp_synth/train``, re-read as they grow), with strong augmentation
-(``keypoint_model.data.augment``). The learning rate follows a warm-up then a cosine over the
-training-time budget ``--minutes`` (2 shared cores run at very different speeds from hour to
-hour, so the budget is wall time, not steps; the log records the steps reached). Every
-``--eval-minutes`` it evaluates PCK@0.2 (torso, 12 limb joints) on the LSP ``val`` split and on
-the synthetic ``val`` shard (CMU val subjects), writes ``last.pt`` and keeps ``best.pt`` by LSP
-val PCK (never ``real/``). ``--resume`` (default on) continues from ``OUT/last.pt``. Samples are
-drawn deterministically from ``--seed`` and the sample index; log: ``OUT/log.jsonl``.
+shards under ``build/kp_synth/train``, or several folders comma-separated, re-read as they
+grow), with strong augmentation (``keypoint_model.data.augment``). The learning rate follows a
+warm-up then a cosine over the training-time budget ``--minutes`` (2 shared cores run at very
+different speeds from hour to hour, so the budget is wall time, not steps; the log records the
+steps reached). Every ``--eval-minutes`` it evaluates PCK@0.2 (torso, 12 limb joints) on the LSP
+``val`` split and on the synthetic ``val`` shard (CMU val subjects), writes ``last.pt`` and
+keeps ``best.pt`` by LSP val PCK (never ``real/``). ``--resume`` (default on) continues from
+``OUT/last.pt``. Samples are drawn deterministically from ``--seed`` and the sample index; log:
+``OUT/log.jsonl``.
 """
 
 from __future__ import annotations
@@ -115,7 +116,7 @@ def eval_set(people, size):
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="build/kp_train")
-    parser.add_argument("--synth", default="build/kp_synth/train")
+    parser.add_argument("--synth", default="build/kp_synth/train", help="shard folder(s), comma-separated")
     parser.add_argument("--synth-val", default="build/kp_synth/val")
     parser.add_argument("--minutes", type=float, default=70.0, help="training-time budget (lr schedule)")
     parser.add_argument("--batch", type=int, default=32)
@@ -173,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     budget = args.minutes * 60.0
     sigma = (args.sigma, args.sigma)
     while elapsed < budget:
-        synth = data.load_synth_shard(args.synth) if Path(args.synth, "labels.npz").exists() else []
+        synth = [p for folder in args.synth.split(",") if Path(folder, "labels.npz").exists()
+                 for p in data.load_synth_shard(folder)]
         dataset = Mixture(real, synth, backgrounds, size, args.seed, args.real_ratio)
         segment_end = elapsed + args.eval_minutes * 60.0
         window = Window(step * args.batch, (step + 100000) * args.batch)
