@@ -13,7 +13,8 @@ Keypoints are the body's projected landmarks with detector-like corruption (``co
 Gaussian noise scaled to the person's size, dropped and low-confidence points, left/right swaps
 of limb pairs, occasional gross outliers); with ``--detector`` also the clip rendered to RGB
 (``synthesize_clip``, cached in ``build/bench_capture/renders``) through the keypoint model, as
-``capture`` runs it, and, for comparison on the same render, ground truth + ``corrupt()``. Each
+``capture`` runs it (with the prior and, unless ``--no-baseline``, without), and, for
+comparison on the same render, ground truth + ``corrupt()``. Each
 clip is fitted offline and live, with and without the prior; metrics over the 17 joints of
 ``metrics.METRIC_JOINTS`` in the camera frame: MPJPE after root alignment, PA-MPJPE,
 acceleration error (mm/frame^2), foot skating (m/s of the feet while on the floor), the
@@ -486,11 +487,17 @@ def main(argv=None) -> int:
             rendered = rendered_case(clip, seed, args.frames)
             detected = detected_keypoints(rendered["video"])
             entry["rgb_detector_offline_prior"], _ = run_offline(rendered, detected, True, settings=offline_settings)
+            if not args.no_baseline:
+                entry["rgb_detector_offline_no_prior"], _ = run_offline(
+                    rendered, detected, False, settings=offline_settings
+                )
             entry["rgb_truth_corrupt_offline_prior"], _ = run_offline(
                 rendered, corrupt(rendered["pixels"], rendered["rng"]), True, settings=offline_settings
             )
             if not args.quick:
                 entry["rgb_detector_live_prior"] = run_live(rendered, detected, True, live_settings)
+                if not args.no_baseline:
+                    entry["rgb_detector_live_no_prior"] = run_live(rendered, detected, False, live_settings)
         report["per_clip"][clip] = {k: {m: round(v, 3) for m, v in d.items()} for k, d in entry.items()}
         for k, d in entry.items():
             rows.setdefault(k, []).append(d)
