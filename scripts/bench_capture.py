@@ -23,7 +23,8 @@ end to end (decode + keypoint model + fit + online smoother + AMC write): steady
 per frame over all threads, slowest frame steps, the load average.
 
     .venv/bin/python scripts/bench_capture.py [--split test|val] [--frames 120] [--clips 03_01,...]
-        [--quick] [--no-baseline] [--no-speed] [--detector] [--set NAME=VALUE ...] [--live-set ...]
+        [--quick] [--no-baseline] [--no-speed] [--detector [--detector-only]] [--set NAME=VALUE ...]
+        [--live-set ...]
         [--real]  (also: the real video in ../shared/data/real/video, needs the detector)
 """
 
@@ -441,6 +442,9 @@ def main(argv=None) -> int:
         help="also the clips rendered to RGB through the keypoint model (and, on the same renders, "
         "ground truth + corrupt())",
     )
+    parser.add_argument(
+        "--detector-only", action="store_true", help="with --detector: only the rendered clips through the model"
+    )
     parser.add_argument("--real", action="store_true", help="also the real video (needs the keypoint model)")
     parser.add_argument("--live-only", action="store_true", help="live runs only (latency), no offline")
     parser.add_argument(
@@ -450,6 +454,8 @@ def main(argv=None) -> int:
         "--live-set", action="append", default=[], metavar="NAME=VALUE", help="live FitSettings override (repeatable)"
     )
     args = parser.parse_args(argv)
+    if args.detector_only and not args.detector:
+        parser.error("--detector-only needs --detector")
     clips = args.clips.split(",") if args.clips else list(SPLITS[args.split])
     offline_settings = parse_settings(args.set, FitSettings())
     live_settings = parse_settings(args.live_set, LIVE_SETTINGS)
@@ -474,13 +480,13 @@ def main(argv=None) -> int:
         keypoints = corrupt(case["pixels"], case["rng"])
         entry = {}
         for label, prior in (("prior", True), ("no_prior", False)):
-            if not prior and args.no_baseline:
+            if (not prior and args.no_baseline) or args.detector_only:
                 continue
             if not args.live_only:
                 entry[f"offline_{label}"], _ = run_offline(case, keypoints, prior, settings=offline_settings)
             if not args.quick:
                 entry[f"live_{label}"] = run_live(case, keypoints, prior, live_settings)
-        if args.clean:
+        if args.clean and not args.detector_only:
             clean = np.concatenate([case["pixels"], np.ones(case["pixels"].shape[:2] + (1,))], -1)
             entry["offline_prior_clean"], _ = run_offline(case, clean, True, settings=offline_settings)
         if args.detector:
@@ -491,9 +497,10 @@ def main(argv=None) -> int:
                 entry["rgb_detector_offline_no_prior"], _ = run_offline(
                     rendered, detected, False, settings=offline_settings
                 )
-            entry["rgb_truth_corrupt_offline_prior"], _ = run_offline(
-                rendered, corrupt(rendered["pixels"], rendered["rng"]), True, settings=offline_settings
-            )
+            if not args.detector_only:
+                entry["rgb_truth_corrupt_offline_prior"], _ = run_offline(
+                    rendered, corrupt(rendered["pixels"], rendered["rng"]), True, settings=offline_settings
+                )
             if not args.quick:
                 entry["rgb_detector_live_prior"] = run_live(rendered, detected, True, live_settings)
                 if not args.no_baseline:
