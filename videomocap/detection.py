@@ -313,7 +313,7 @@ class PersonTracker:
     under ``min_score`` the person is searched again in the whole frame (``find_person``).
     ``update(rgb) -> (24, 3)``; ``redetections`` counts the whole-frame searches."""
 
-    def __init__(self, detector: KeypointDetector, min_score: float = 0.35) -> None:
+    def __init__(self, detector: KeypointDetector, min_score: float = 0.4) -> None:
         self.detector = detector
         self.min_score = float(min_score)
         self.box: tuple[float, float, float, float] | None = None
