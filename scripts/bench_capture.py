@@ -465,7 +465,9 @@ def main(argv=None) -> int:
         "frames": args.frames,
         "seed": args.seed,
         "settings_changed": {"offline": args.set, "live": args.live_set},
-        "keypoints": "synthetic ground truth + corrupt() noise",
+        "keypoints": "the keypoint model on the rendered clips"
+        if args.detector_only
+        else "synthetic ground truth + corrupt() noise (rgb_detector rows: the keypoint model on the renders)",
         "per_clip": {},
     }
     if args.detector:
