@@ -478,19 +478,20 @@ def main(argv=None) -> int:
     rows: dict[str, list[dict]] = {}
     for clip in clips:
         seed = args.seed + int(clip.replace("_", ""))  # a clip's body and camera do not depend on the list
-        case = synthetic_case(clip, seed, args.frames)
-        keypoints = corrupt(case["pixels"], case["rng"])
         entry = {}
-        for label, prior in (("prior", True), ("no_prior", False)):
-            if (not prior and args.no_baseline) or args.detector_only:
-                continue
-            if not args.live_only:
-                entry[f"offline_{label}"], _ = run_offline(case, keypoints, prior, settings=offline_settings)
-            if not args.quick:
-                entry[f"live_{label}"] = run_live(case, keypoints, prior, live_settings)
-        if args.clean and not args.detector_only:
-            clean = np.concatenate([case["pixels"], np.ones(case["pixels"].shape[:2] + (1,))], -1)
-            entry["offline_prior_clean"], _ = run_offline(case, clean, True, settings=offline_settings)
+        if not args.detector_only:  # the ground-truth rows (the renders draw their own body and camera)
+            case = synthetic_case(clip, seed, args.frames)
+            keypoints = corrupt(case["pixels"], case["rng"])
+            for label, prior in (("prior", True), ("no_prior", False)):
+                if not prior and args.no_baseline:
+                    continue
+                if not args.live_only:
+                    entry[f"offline_{label}"], _ = run_offline(case, keypoints, prior, settings=offline_settings)
+                if not args.quick:
+                    entry[f"live_{label}"] = run_live(case, keypoints, prior, live_settings)
+            if args.clean:
+                clean = np.concatenate([case["pixels"], np.ones(case["pixels"].shape[:2] + (1,))], -1)
+                entry["offline_prior_clean"], _ = run_offline(case, clean, True, settings=offline_settings)
         if args.detector:
             rendered = rendered_case(clip, seed, args.frames)
             detected = detected_keypoints(rendered["video"])
