@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from videomocap.body import data_root
-from videomocap.detection import decode_heatmaps, decode_simcc
+from videomocap.detection import decode_heatmaps, decode_simcc, person_score
 from videomocap.keypoint_model import data
 from videomocap.keypoint_model.network import (
     HeatmapNet,
@@ -43,17 +43,25 @@ from videomocap.keypoint_model.pck import pck
 
 class Mixture(torch.utils.data.Dataset):
     """Sample ``i`` -> one augmented crop, drawn from real (p = ``real_ratio``) or synthetic
-    persons by a generator seeded with ``(seed, i)``: deterministic, resumable."""
+    persons by a generator seeded with ``(seed, i)``: deterministic, resumable. With
+    ``negative_ratio`` > 0 that share of the samples are crops with nobody in them
+    (``data.negative_crop``), their keypoints flagged -1: "uniform target"."""
 
-    def __init__(self, real, synth, backgrounds, size, seed, real_ratio, length=10**9):
+    def __init__(self, real, synth, backgrounds, size, seed, real_ratio, negative_ratio=0.0, length=10**9):
         self.real, self.synth, self.backgrounds = real, synth, backgrounds
         self.size, self.seed, self.real_ratio, self.length = size, seed, real_ratio, length
+        self.negative_ratio = negative_ratio
 
     def __len__(self):
         return self.length
 
     def __getitem__(self, i):
         rng = np.random.default_rng([self.seed, i])
+        if self.negative_ratio > 0 and rng.uniform() < self.negative_ratio:
+            crop = data.negative_crop(rng, self.size, self.backgrounds)
+            kp = np.zeros((data.K, 3), np.float32)
+            kp[:, 2] = -1.0
+            return torch.from_numpy(crop).permute(2, 0, 1).float(), torch.from_numpy(kp), torch.tensor(False)
         pool = self.real if (not self.synth or rng.uniform() < self.real_ratio) else self.synth
         person = pool[int(rng.integers(len(pool)))]
         crop, kp = data.augment(person, rng, self.size, self.backgrounds)
@@ -73,7 +81,10 @@ class Window(torch.utils.data.Sampler):
 
 
 def batch_loss(model, images, keypoints, symmetric, sigma):
+    """Mean per labelled keypoint of the soft-label cross entropy; keypoints flagged -1
+    (crops with nobody in them) are scored against a uniform target (heatmap head only)."""
     mask = (keypoints[..., 2] > 0).float()
+    negative = (keypoints[..., 2] < 0).float()
     flip = torch.from_numpy(data.FLIP)
     if isinstance(model, HeatmapNet):
         logits = model(images)
@@ -82,7 +93,12 @@ def batch_loss(model, images, keypoints, symmetric, sigma):
         if symmetric.any():  # image-side left/right: the better of the two assignments
             swapped = (heatmap_loss(logits, target[:, flip]) * mask[:, flip]).sum(1)
             loss = torch.where(symmetric, torch.minimum(loss, swapped), loss)
-        return loss.sum() / mask.sum().clamp_min(1.0)
+        if negative.any():
+            uniform = torch.full_like(target, 1.0 / (target.shape[-1] * target.shape[-2]))
+            loss = loss + (heatmap_loss(logits, uniform) * negative).sum(1)
+        return loss.sum() / (mask.sum() + negative.sum()).clamp_min(1.0)
+    if negative.any():
+        raise ValueError("crops with nobody in them (--negative-ratio) need the heatmap head")
     logits_x, logits_y = model(images)
     tx, ty = simcc_targets(keypoints[..., :2], model.width, model.height, model.split, sigma)
     loss = (simcc_loss(logits_x, logits_y, tx, ty) * mask).sum(1)
@@ -108,6 +124,11 @@ def predict(model, crops: np.ndarray, batch: int = 64) -> np.ndarray:
     return np.stack(out)
 
 
+def mean_person_score(model, crops: np.ndarray) -> float:
+    """The tracker's person score (``detection.person_score``), averaged over ``crops``."""
+    return float(np.mean([person_score(kp) for kp in predict(model, crops)]))
+
+
 def eval_set(people, size):
     crops, kps = zip(*[data.augment(p, None, size, [], train=False) for p in people], strict=True)
     return np.stack(crops), np.stack(kps)
@@ -123,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr", type=float, default=2e-3)
     parser.add_argument("--weight-decay", type=float, default=0.05)
     parser.add_argument("--real-ratio", type=float, default=0.6)
+    parser.add_argument("--negative-ratio", type=float, default=0.0,
+                        help="share of crops with nobody in them (person-free photographs), uniform target")
     parser.add_argument("--height", type=int, default=192)
     parser.add_argument("--width", type=int, default=144)
     parser.add_argument("--widths", default="24,48,96,192")
@@ -154,6 +177,11 @@ def main(argv: list[str] | None = None) -> int:
     backgrounds = data.load_backgrounds(root / "backgrounds", seed=args.seed)
     lsp_val = eval_set(data.load_coco_people(root / "real_train/lsp/annotations.json", data.NAME_MAPS["lsp"], "val",
                                              "lsp"), size)
+    negatives_val = None
+    if args.negative_ratio > 0:  # photographs the training draw never uses
+        held_out = data.load_backgrounds(root / "backgrounds", count=60, seed=args.seed, skip=80)
+        negatives_val = np.stack([data.negative_crop(np.random.default_rng([args.seed, 7, i]), size, held_out)
+                                  for i in range(200)])
     synth_val = None
     if Path(args.synth_val, "labels.npz").exists():
         synth_val = eval_set(data.load_synth_shard(args.synth_val)[:300], size)
@@ -176,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     while elapsed < budget:
         synth = [p for folder in args.synth.split(",") if Path(folder, "labels.npz").exists()
                  for p in data.load_synth_shard(folder)]
-        dataset = Mixture(real, synth, backgrounds, size, args.seed, args.real_ratio)
+        dataset = Mixture(real, synth, backgrounds, size, args.seed, args.real_ratio, args.negative_ratio)
         segment_end = elapsed + args.eval_minutes * 60.0
         window = Window(step * args.batch, (step + 100000) * args.batch)
         loader = torch.utils.data.DataLoader(dataset, batch_size=args.batch, sampler=window,
@@ -206,6 +234,9 @@ def main(argv: list[str] | None = None) -> int:
         record = {"event": "eval", "step": step, "elapsed_s": round(elapsed)}
         lsp = pck(predict(model, lsp_val[0]), lsp_val[1])
         record["lsp_val_pck"] = lsp["mean"]
+        if negatives_val is not None:
+            record["lsp_val_person_score"] = mean_person_score(model, lsp_val[0])
+            record["negatives_val_person_score"] = mean_person_score(model, negatives_val)
         if synth_val is not None:
             record["synth_val_pck"] = pck(predict(model, synth_val[0]), synth_val[1])["mean"]
         state = {"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "elapsed": elapsed,

@@ -283,12 +283,29 @@ def _occlude(crop: np.ndarray, rng: np.random.Generator, backgrounds: list[np.nd
     return crop
 
 
-def load_backgrounds(root: str | Path, count: int = 80, seed: int = 0) -> list[np.ndarray]:
-    """``count`` person-free photographs of ``backgrounds/`` (downscaled to 320 px long side)."""
+def negative_crop(rng: np.random.Generator, size: tuple[int, int], backgrounds: list[np.ndarray]) -> np.ndarray:
+    """A training crop ``(H, W, 3) uint8`` with nobody in it: a patch of a person-free
+    photograph at a random scale, mirrored half the time, with the persons' colour changes
+    and occluders. Its target is "no keypoint here" (a uniform heatmap), so that the peak
+    confidence, and with it the tracker's person score, is low where there is no person."""
+    height, width = size
+    crop = np.ascontiguousarray(_background_patch(rng, backgrounds, height, width))
+    if rng.uniform() < 0.5:
+        crop = crop[:, ::-1].copy()
+    crop = _colour(crop, rng)
+    if rng.uniform() < 0.4:
+        crop = _occlude(crop, rng, backgrounds)
+    return crop
+
+
+def load_backgrounds(root: str | Path, count: int = 80, seed: int = 0, skip: int = 0) -> list[np.ndarray]:
+    """``count`` person-free photographs of ``backgrounds/`` (downscaled to 320 px long side),
+    drawn in an order shuffled by ``seed``; ``skip`` passes over the first ones of that order
+    (``skip=80`` gives photographs the default draw never uses)."""
     files = sorted(Path(root).glob("bg_*.jpg"))
     rng = np.random.default_rng(seed)
     out = []
-    for f in rng.permutation(len(files))[:count]:
+    for f in rng.permutation(len(files))[skip : skip + count]:
         im = read_rgb(files[f])
         s = 320 / max(im.shape[:2])
         out.append(cv2.resize(im, (int(im.shape[1] * s), int(im.shape[0] * s)), interpolation=cv2.INTER_AREA))

@@ -1,0 +1,70 @@
+"""The keypoint trainer's crops with nobody in them (``scripts/train_keypoints.py``
+``--negative-ratio``): how they are drawn and what they cost, checked against the cross entropy
+written out here from its definition."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+
+
+def _backgrounds(data_dir):
+    from videomocap.keypoint_model import data
+
+    return data.load_backgrounds(data_dir / "backgrounds", count=4, seed=0)
+
+
+def test_negative_crops_are_person_free_photographs_flagged_minus_one(data_dir):
+    import train_keypoints as train
+
+    from videomocap.keypoint_model import data
+
+    backgrounds = _backgrounds(data_dir)
+    assert len(backgrounds) == 4
+    held_out = data.load_backgrounds(data_dir / "backgrounds", count=4, seed=0, skip=4)
+    assert not any(np.array_equal(a, b) for a in backgrounds for b in held_out if a.shape == b.shape)
+    everyone = train.Mixture([], [], backgrounds, (160, 128), seed=3, real_ratio=1.0, negative_ratio=1.0)
+    for i in range(5):
+        crop, kp, symmetric = everyone[i]
+        assert crop.shape == (3, 160, 128) and crop.dtype == torch.float32
+        assert float(crop.std()) > 1.0  # a photograph, not a blank
+        assert (kp[:, 2] == -1).all() and not bool(symmetric)
+    again, _, _ = everyone[2]
+    assert torch.equal(again, everyone[2][0])  # drawn from (seed, index): reproducible
+
+
+def _cross_entropy(logits: np.ndarray, target: np.ndarray) -> float:
+    """-sum target * log softmax(logits) over the cells of one heatmap."""
+    flat = logits.reshape(-1).astype(np.float64)
+    log_softmax = flat - (flat.max() + np.log(np.exp(flat - flat.max()).sum()))
+    return float(-(target.reshape(-1) * log_softmax).sum())
+
+
+def test_a_negative_crop_is_scored_against_a_uniform_heatmap():
+    import train_keypoints as train
+
+    from videomocap.keypoint_model.network import HeatmapNet, heatmap_targets
+
+    torch.manual_seed(0)
+    model = HeatmapNet(height=64, width=64).eval()
+    images = torch.rand(2, 3, 64, 64) * 255
+    keypoints = torch.zeros(2, 24, 3)
+    keypoints[0, :, 0] = torch.linspace(5, 40, 24)
+    keypoints[0, :, 1] = torch.linspace(5, 58, 24)
+    keypoints[0, :, 2] = 2.0
+    keypoints[0, 3, 2] = 0.0  # one point not labelled: not scored
+    keypoints[1, :, 2] = -1.0  # nobody here
+    with torch.no_grad():
+        got = float(train.batch_loss(model, images, keypoints, torch.tensor([False, False]), (1.5, 1.5)))
+        logits = model(images).numpy()
+        target = heatmap_targets(keypoints[..., :2], 64, 64, 8, 1.5).numpy()
+    uniform = np.full(logits.shape[2:], 1.0 / logits[0, 0].size)
+    terms = [_cross_entropy(logits[0, k], target[0, k]) for k in range(24) if k != 3]
+    terms += [_cross_entropy(logits[1, k], uniform) for k in range(24)]
+    assert got == pytest.approx(np.mean(terms), rel=1e-5)
