@@ -181,6 +181,34 @@ def test_missing_model_is_named():
 # ------------------------------------------------------------------------------ tracking
 
 
+@pytest.mark.parametrize("height,width", [(720, 1280), (480, 640), (1080, 1920), (640, 360)])
+def test_search_windows_tile_the_frame_at_each_scale(height, width):
+    aspect = 128 / 160
+    scales = (1.0, 0.6, 0.4)
+    windows = detection.search_windows(height, width, aspect, scales)
+    (cx, cy), (w0, h0) = windows[0]  # the frame letterboxed: all of it in one region
+    assert cx - w0 / 2 <= 0 and cx + w0 / 2 >= width and cy - h0 / 2 <= 0 and cy + h0 / 2 >= height
+    ys, xs = np.mgrid[0:height:7, 0:width:7]
+    points = np.stack([xs.ravel() + 0.5, ys.ravel() + 0.5], axis=1)
+    for fraction in scales:
+        size = np.array([height * fraction * aspect, height * fraction])
+        mine = [(c, s) for c, s in windows[1:] if np.allclose(s, size)]
+        if fraction == 1.0 and width <= size[0] * 1.2:
+            assert not mine  # the letterboxed pass is that window
+            continue
+        assert mine
+        covered = np.zeros(len(points), bool)
+        for c, s in mine:
+            assert (c - s / 2 >= -1e-6).all() and (c + s / 2 <= np.array([width, height]) + 1e-6).all()
+            covered |= (np.abs(points - c) <= s / 2).all(axis=1)
+            # half overlapping: a neighbour's centre is at most half a window away
+            others = [o for o, _ in mine if not np.allclose(o, c)]
+            if others:
+                gaps = np.abs(np.array(others) - c)
+                assert (gaps <= s / 2 + 1e-6).all(axis=1).any()
+        assert covered.all(), fraction
+
+
 def test_tracker_redetects_after_the_person_is_lost(detector, lsp):
     rgb, box, _truth, _image = lsp[0]
     person = cv2.resize(rgb, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)

@@ -151,6 +151,26 @@ FLIP_INDEX = np.array([KEYPOINT_NAMES.index(n.replace("left_", "@").replace("rig
 _SCORED = np.array([KEYPOINT_NAMES.index(n) for n in KEYPOINT_NAMES[5:17] + ("neck", "head_top", "nose")])
 
 
+def search_windows(height: int, width: int, aspect: float, scales: tuple[float, ...] = (1.0,)
+                   ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The regions ``(centre (2,), size (2,))`` of a whole-frame person search: the frame
+    letterboxed, then for each of ``scales`` windows of that fraction of the frame's height
+    (the input's ``aspect``), half overlapping, that tile the frame (scale 1.0 only when the
+    frame is wider than 1.2 windows: otherwise the letterboxed pass is that window)."""
+    out = [roi_from_box((0.0, 0.0, float(width), float(height)), aspect, 1.0)]
+    for fraction in scales:
+        win_h = height * float(fraction)
+        win_w = win_h * aspect
+        if fraction >= 1.0 and width <= win_w * 1.2:
+            continue
+        nx = int(math.ceil((width - win_w) / (win_w / 2))) + 1 if width > win_w else 1
+        ny = int(math.ceil((height - win_h) / (win_h / 2))) + 1 if height > win_h else 1
+        xs = np.linspace(win_w / 2, width - win_w / 2, nx) if nx > 1 else [width / 2]
+        ys = np.linspace(win_h / 2, height - win_h / 2, ny) if ny > 1 else [height / 2]
+        out += [(np.array([cx, cy], float), np.array([win_w, win_h], float)) for cy in ys for cx in xs]
+    return out
+
+
 def person_score(keypoints: np.ndarray) -> float:
     """How sure a detection is that it found a person: the mean confidence of the limb, torso
     and head points of ``keypoints (24, 3)``."""
@@ -221,6 +241,7 @@ class KeypointDetector:
         self.aspect = self.input_hw[1] / self.input_hw[0]
         self._tracker: PersonTracker | None = None
         self.flip_test = bool(flip_test)
+        self.search_scales: tuple[float, ...] = (1.0,)
 
     def infer(self, rgb: np.ndarray, centre: np.ndarray, size: np.ndarray) -> np.ndarray:
         """One pass on the region ``size = (w, h)`` around ``centre`` (pixels; aspect as the
@@ -278,12 +299,7 @@ class KeypointDetector:
         across it, keep the most confident, then twice a pass on the box of the last keypoints;
         the most confident of these (``person_score``) is the answer."""
         h, w = rgb.shape[:2]
-        candidates = [roi_from_box((0.0, 0.0, float(w), float(h)), self.aspect, 1.0)]
-        win_w = h * self.aspect
-        if w > win_w * 1.2:  # a wide frame: windows of the frame's height, half overlapping
-            n = int(math.ceil((w - win_w) / (win_w / 2))) + 1
-            for cx in np.linspace(win_w / 2, w - win_w / 2, n):
-                candidates.append((np.array([cx, h / 2]), np.array([win_w, h], float)))
+        candidates = search_windows(h, w, self.aspect, self.search_scales)
         found = max((self.infer(rgb, c, s) for c, s in candidates), key=person_score)
         tried = [found]
         for _ in range(2):
