@@ -62,6 +62,8 @@ from videomocap.metrics import METRIC_JOINTS, acceleration_error, mpjpe, pa_mpjp
 from videomocap.skeleton import forward_kinematics, load_amc, load_asf  # noqa: E402
 from videomocap.synth import cameras  # noqa: E402
 
+REPO = Path(__file__).resolve().parent.parent
+
 # test: every clip of the held-out subjects 03, 17 and 29 (the shared data's "val" split: neither
 # the prior nor the keypoint model saw them); the figures to report, never tuned on.
 # val: clips of subjects the prior was built from (02, 05, 07, 09), a mix of motions: the set on
@@ -322,9 +324,11 @@ def real_video(tmp: Path) -> dict:
 
     video = data_root() / "real" / "video" / "sports2d_demo" / "demo_1280x720_h264.mp4"
     try:
-        summary = capture(video, tmp / "real.amc", joints=tmp / "real.json", overlay=tmp / "real.mp4", progress=False)
+        summary = capture(video, tmp / "real.amc", joints=tmp / "real.json", keypoints=tmp / "real_keypoints.json",
+                          overlay=tmp / "real.mp4", progress=False)
     except SourceError as error:
         return {"skipped": str(error)}
+    on_person = tracked_on_person(tmp / "real_keypoints.json", REPO / "scripts" / "data" / "sports2d_demo_persons.json")
     track = read_joints_json(tmp / "real.json")
     positions = track.positions
     accel = np.linalg.norm(positions[2:] - 2 * positions[1:-1] + positions[:-2], axis=-1)
@@ -336,8 +340,30 @@ def real_video(tmp: Path) -> dict:
         "fitted_fraction": summary.fitted / summary.frames,
         "jitter_mm": round(1000 * float(np.nanmean(accel)), 2),
         "bone_length_std_mm": round(1000 * float(np.nanmax(np.nanstd(lengths, axis=0))), 3),
+        "on_person": on_person,
         "overlay": str(tmp / "real.mp4"),
     }
+
+
+def tracked_on_person(keypoints_json: Path, boxes_json: Path, min_confidence: float = 0.2) -> dict:
+    """Which target the tracker followed, on the frames whose persons were boxed by eye
+    (``boxes_json``): a frame counts as on a person when the median of its keypoints (those
+    with confidence >= ``min_confidence``) lies in one of the boxes, grown by 20 %."""
+    frames = {f["index"]: np.asarray(f["keypoints"], float) for f in json.loads(keypoints_json.read_text())["frames"]}
+    labelled = json.loads(boxes_json.read_text())["frames"]
+    on = []
+    for index, boxes in sorted(labelled.items(), key=lambda item: int(item[0])):
+        kp = frames.get(int(index))
+        good = kp[kp[:, 2] >= min_confidence, :2] if kp is not None else np.zeros((0, 2))
+        if len(good) == 0:
+            on.append(False)
+            continue
+        x, y = np.median(good, axis=0)
+        on.append(any(abs(x - (x0 + x1) / 2) <= 0.6 * (x1 - x0) and abs(y - (y0 + y1) / 2) <= 0.6 * (y1 - y0)
+                      for x0, y0, x1, y1 in boxes))
+    return {"frames_checked": len(on), "on_a_person": int(sum(on)),
+            "frames_off": [int(i) for i, ok in zip(sorted(labelled, key=int), on, strict=True) if not ok],
+            "boxes": str(boxes_json.relative_to(REPO))}
 
 
 RENDERS = Path("build/bench_capture/renders")
