@@ -238,6 +238,29 @@ def test_tracker_redetects_after_the_person_is_lost(detector, lsp):
     assert _inside(kp[LIMBS, :2], moved).mean() >= 0.75
 
 
+def test_tracker_searches_every_scale_only_every_few_frames_while_nobody_is_there(detector):
+    scales_before = detector.search_scales
+    detector.search_scales = (1.0, 0.5)
+    searched = []
+    real_find_person = detector.find_person
+
+    def recording(rgb, scales=None):
+        searched.append(scales)
+        return real_find_person(rgb, scales)
+
+    detector.find_person = recording
+    try:
+        tracker = detection.PersonTracker(detector, full_search_every=3)
+        blank = np.full((480, 640, 3), 128, np.uint8)
+        for _ in range(7):
+            tracker.update(blank)
+    finally:
+        del detector.find_person
+        detector.search_scales = scales_before
+    assert tracker.box is None and tracker.redetections == 7
+    assert searched == [None, (1.0,), (1.0,), None, (1.0,), (1.0,), None]  # None: all search_scales
+
+
 # ------------------------------------------------------------------------------------- CLI
 
 

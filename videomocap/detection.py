@@ -294,12 +294,13 @@ class KeypointDetector:
             raise ValueError(f"expected an RGB image (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
         return rgb
 
-    def find_person(self, rgb: np.ndarray) -> np.ndarray:
-        """Search the whole image: a pass over it (letterboxed) and over full-height windows
-        across it, keep the most confident, then twice a pass on the box of the last keypoints;
-        the most confident of these (``person_score``) is the answer."""
+    def find_person(self, rgb: np.ndarray, scales: tuple[float, ...] | None = None) -> np.ndarray:
+        """Search the whole image: a pass over it (letterboxed) and over the windows of
+        ``search_windows`` at ``scales`` (default ``search_scales``), keep the most confident,
+        then twice a pass on the box of the last keypoints; the most confident of these
+        (``person_score``) is the answer."""
         h, w = rgb.shape[:2]
-        candidates = search_windows(h, w, self.aspect, self.search_scales)
+        candidates = search_windows(h, w, self.aspect, self.search_scales if scales is None else scales)
         found = max((self.infer(rgb, c, s) for c, s in candidates), key=person_score)
         tried = [found]
         for _ in range(2):
@@ -327,16 +328,22 @@ class PersonTracker:
     """Single-person tracking as BlazePose does: the region of interest of each frame is the
     box of the previous frame's keypoints; when the person score (``person_score``) falls
     under ``min_score`` the person is searched again in the whole frame (``find_person``).
-    ``update(rgb) -> (24, 3)``; ``redetections`` counts the whole-frame searches."""
+    ``update(rgb) -> (24, 3)``; ``redetections`` counts the whole-frame searches. While
+    nobody is found, only every ``full_search_every``-th frame searches at all the detector's
+    ``search_scales`` (the others at the frame's height only), so that an empty scene does
+    not slow a live capture down to a few frames per second."""
 
-    def __init__(self, detector: KeypointDetector, min_score: float = 0.4) -> None:
+    def __init__(self, detector: KeypointDetector, min_score: float = 0.4, full_search_every: int = 3) -> None:
         self.detector = detector
         self.min_score = float(min_score)
+        self.full_search_every = max(1, int(full_search_every))
         self.box: tuple[float, float, float, float] | None = None
         self.redetections = 0
+        self._lost = 0  # frames since the person was last found
 
     def reset(self) -> None:
         self.box = None
+        self._lost = 0
 
     def update(self, rgb: np.ndarray) -> np.ndarray:
         rgb = self.detector._check(rgb)
@@ -345,10 +352,12 @@ class PersonTracker:
             kp = self.detector.detect(rgb, self.box)
         if kp is None or person_score(kp) < self.min_score:
             self.redetections += 1
-            found = self.detector.find_person(rgb)
+            full = self._lost % self.full_search_every == 0
+            found = self.detector.find_person(rgb, None if full else (1.0,))
             if kp is None or person_score(found) > person_score(kp):
                 kp = found
         self.box = box_from_keypoints(kp) if person_score(kp) >= self.min_score else None
+        self._lost = 0 if self.box is not None else self._lost + 1
         return kp
 
 
