@@ -209,6 +209,27 @@ def test_search_windows_tile_the_frame_at_each_scale(height, width):
         assert covered.all(), fraction
 
 
+def test_whole_frame_search_finds_a_person_a_quarter_of_the_frame_high(detector, lsp, data_dir):
+    """A real photographed person (the box grown 1.25x), 180 px high, in a 1280x720 frame of a
+    person-free photo: the windows at half the frame's height (``search_scales``) bring them
+    to 80 of the network's 160 input rows; the frame-height windows alone see them at 40."""
+    assert 0.5 in detector.search_scales
+    background = cv2.cvtColor(cv2.imread(str(data_dir / "backgrounds" / "bg_0001.jpg")), cv2.COLOR_BGR2RGB)
+    background = cv2.resize(background, (1280, 720), interpolation=cv2.INTER_CUBIC)
+    shares = []
+    for rgb, (x0, y0, x1, y1), _truth, _image in lsp:
+        cx, cy, w, h = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * 1.25, (y1 - y0) * 1.25
+        a, b = int(max(0, cx - w / 2)), int(max(0, cy - h / 2))
+        crop = rgb[b:int(min(rgb.shape[0], cy + h / 2)), a:int(min(rgb.shape[1], cx + w / 2))]
+        scale = 180 / crop.shape[0]
+        crop = cv2.resize(crop, (int(crop.shape[1] * scale), 180), interpolation=cv2.INTER_AREA)
+        frame = background.copy()
+        frame[450:630, 900:900 + crop.shape[1]] = crop
+        kp = detector.detect(frame)
+        shares.append(_inside(kp[LIMBS, :2], (900, 450, 900 + crop.shape[1], 630), grow=1.0).mean())
+    assert np.mean(shares) >= 0.8, shares
+
+
 def test_tracker_redetects_after_the_person_is_lost(detector, lsp):
     rgb, box, _truth, _image = lsp[0]
     person = cv2.resize(rgb, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)

@@ -241,7 +241,11 @@ class KeypointDetector:
         self.aspect = self.input_hw[1] / self.input_hw[0]
         self._tracker: PersonTracker | None = None
         self.flip_test = bool(flip_test)
-        self.search_scales: tuple[float, ...] = (1.0,)
+        # the whole-frame search's window heights (fractions of the frame's): the frame's height
+        # and half of it. Tracking the val renders of scripts/bench_capture.py with attempt 9's
+        # model, adding 0.5 lowers the 2D error from 0.097 to 0.069 of the person's height
+        # (docs/monocular_capture.md)
+        self.search_scales: tuple[float, ...] = (1.0, 0.5)
 
     def infer(self, rgb: np.ndarray, centre: np.ndarray, size: np.ndarray) -> np.ndarray:
         """One pass on the region ``size = (w, h)`` around ``centre`` (pixels; aspect as the
