@@ -411,6 +411,16 @@ def rendered_case(clip: str, seed: int, frames: int) -> dict:
     }
 
 
+def keypoint_error(detected: np.ndarray, pixels: np.ndarray) -> float:
+    """The keypoint model's tracked 2D error on a render: the mean over frames and the 17
+    COCO points of the distance to the truth, as a fraction of the person's height in the
+    truth (``person_height_px``)."""
+    truth = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], axis=-1)
+    height = np.array([person_height_px(t, 0.0) for t in truth])
+    error = np.linalg.norm(detected[:, :17, :2] - pixels[:, :17], axis=-1)
+    return float(np.mean(error.mean(axis=1) / height))
+
+
 def detected_keypoints(video: Path) -> np.ndarray:
     """The keypoint model on every frame of ``video`` (as ``capture`` runs it): ``(T, 24, 3)``;
     cached beside the video under the model's sha256 (a new model is run again)."""
@@ -502,6 +512,7 @@ def main(argv=None) -> int:
 
         report["keypoint_model_sha256"] = sha256(MODEL_PATH)
     rows: dict[str, list[dict]] = {}
+    keypoint_errors: dict[str, float] = {}
     for clip in clips:
         seed = args.seed + int(clip.replace("_", ""))  # a clip's body and camera do not depend on the list
         entry = {}
@@ -521,6 +532,7 @@ def main(argv=None) -> int:
         if args.detector:
             rendered = rendered_case(clip, seed, args.frames)
             detected = detected_keypoints(rendered["video"])
+            keypoint_errors[clip] = round(keypoint_error(detected, rendered["pixels"]), 4)
             entry["rgb_detector_offline_prior"], _ = run_offline(rendered, detected, True, settings=offline_settings)
             if not args.no_baseline:
                 entry["rgb_detector_offline_no_prior"], _ = run_offline(
@@ -539,6 +551,9 @@ def main(argv=None) -> int:
             rows.setdefault(k, []).append(d)
         print(clip, json.dumps(report["per_clip"][clip]), file=sys.stderr, flush=True)
     report["mean"] = {k: mean_over(v) for k, v in rows.items()}
+    if keypoint_errors:
+        report["keypoint_error_2d_of_height"] = {"per_clip": keypoint_errors,
+                                                 "mean": round(float(np.mean(list(keypoint_errors.values()))), 4)}
     report["worst_clip_pa_mpjpe_mm"] = {k: round(max(r["pa_mpjpe_mm"] for r in v), 3) for k, v in rows.items()}
     report["clips_over_60mm"] = {k: sum(r["pa_mpjpe_mm"] > 60 for r in v) for k, v in rows.items()}
     import tempfile
