@@ -40,7 +40,6 @@ class RayEngine(Engine):
         self.address = address
         self.max_retries = max_retries
         self._owns_ray = False
-        self._running: list = []
         if not ray.is_initialized():
             if address is None:
                 ray.init(num_cpus=int(workers or default_workers()), include_dashboard=False,
@@ -59,38 +58,35 @@ class RayEngine(Engine):
         schedule = Schedule(
             items, self.workers, lambda index, item: videomocap_item.remote(func_path, item, options_ref, index)
         )
-        try:
+        schedule.refill()
+        while schedule.running:
+            done, _ = ray.wait(list(schedule.running), num_returns=1)
+            for ref in done:
+                index, item = schedule.running.pop(ref)
+                try:
+                    outcome = ray.get(ref)
+                except ray.exceptions.RayError as error:
+                    reason = " ".join(str(error).split())[:300]
+                    count = schedule.attempts[index]
+                    failed = schedule.worker_died(
+                        index, item, self.max_retries, f"WorkerDied: {type(error).__name__} {count} times: {reason}"
+                    )
+                    if failed is not None:
+                        yield failed
+                    continue
+                outcome.attempts = schedule.attempts[index]
+                yield outcome
             schedule.refill()
-            while schedule.running:
-                self._running = list(schedule.running)
-                done, _ = ray.wait(list(schedule.running), num_returns=1)
-                for ref in done:
-                    index, item = schedule.running.pop(ref)
-                    try:
-                        outcome = ray.get(ref)
-                    except ray.exceptions.RayError as error:
-                        reason = " ".join(str(error).split())[:300]
-                        count = schedule.attempts[index]
-                        failed = schedule.worker_died(
-                            index, item, self.max_retries, f"WorkerDied: {type(error).__name__} {count} times: {reason}"
-                        )
-                        if failed is not None:
-                            yield failed
-                        continue
-                    outcome.attempts = schedule.attempts[index]
-                    yield outcome
-                schedule.refill()
-        finally:
-            self._running = list(schedule.running)
 
     def close(self, cancel: bool = False) -> None:
-        if cancel:
-            for ref in self._running:
-                try:
-                    ray.cancel(ref, force=True)
-                except Exception:  # noqa: BLE001 - already finished or gone
-                    pass
-        self._running = []
+        """Disconnect (and stop the local Ray this engine started). ``cancel`` (an interrupted
+        batch): the tasks still running end with the driver's job, which Ray cleans up when the
+        driver disconnects (in a Ray session the caller started, they finish unseen). They are
+        not ``ray.cancel(force=True)``-ed first: with Ray 2.60 the
+        killed tasks' replies, arriving as the driver shuts down, could crash it with a failed
+        check in ``TaskManager::CompletePendingTask`` (1 run in 6 of the SIGINT test), instead
+        of exiting 130 with the manifest whole."""
+        del cancel
         if self._owns_ray and ray.is_initialized():
             ray.shutdown()
         self._owns_ray = False
