@@ -82,10 +82,10 @@ class RayEngine(Engine):
         """Disconnect (and stop the local Ray this engine started). ``cancel`` (an interrupted
         batch): the tasks still running end with the driver's job, which Ray cleans up when the
         driver disconnects (in a Ray session the caller started, they finish unseen). They are
-        not ``ray.cancel(force=True)``-ed first: with Ray 2.60 the
-        killed tasks' replies, arriving as the driver shuts down, could crash it with a failed
-        check in ``TaskManager::CompletePendingTask`` (1 run in 6 of the SIGINT test), instead
-        of exiting 130 with the manifest whole."""
+        not ``ray.cancel(force=True)``-ed first: with Ray 2.60 the killed tasks' replies,
+        arriving as the driver shuts down, could crash it with a failed check in
+        ``TaskManager::CompletePendingTask`` (1 run in 6 of the SIGINT test) instead of exiting
+        130 with the manifest whole."""
         del cancel
         if self._owns_ray and ray.is_initialized():
             ray.shutdown()
