@@ -124,9 +124,10 @@ def predict(model, crops: np.ndarray, batch: int = 64) -> np.ndarray:
     return np.stack(out)
 
 
-def mean_person_score(model, crops: np.ndarray) -> float:
-    """The tracker's person score (``detection.person_score``), averaged over ``crops``."""
-    return float(np.mean([person_score(kp) for kp in predict(model, crops)]))
+def mean_person_score(predicted: np.ndarray) -> float:
+    """The tracker's person score (``detection.person_score``), averaged over ``predict``'s
+    keypoints ``(N, 24, 3)``."""
+    return float(np.mean([person_score(kp) for kp in predicted]))
 
 
 def eval_set(people, size):
@@ -232,11 +233,12 @@ def main(argv: list[str] | None = None) -> int:
                 break
         del loader
         record = {"event": "eval", "step": step, "elapsed_s": round(elapsed)}
-        lsp = pck(predict(model, lsp_val[0]), lsp_val[1])
+        lsp_predicted = predict(model, lsp_val[0])
+        lsp = pck(lsp_predicted, lsp_val[1])
         record["lsp_val_pck"] = lsp["mean"]
         if negatives_val is not None:
-            record["lsp_val_person_score"] = mean_person_score(model, lsp_val[0])
-            record["negatives_val_person_score"] = mean_person_score(model, negatives_val)
+            record["lsp_val_person_score"] = mean_person_score(lsp_predicted)
+            record["negatives_val_person_score"] = mean_person_score(predict(model, negatives_val))
         if synth_val is not None:
             record["synth_val_pck"] = pck(predict(model, synth_val[0]), synth_val[1])["mean"]
         state = {"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "elapsed": elapsed,
