@@ -351,18 +351,15 @@ def tracked_on_person(keypoints_json: Path, boxes_json: Path, min_confidence: fl
     with confidence >= ``min_confidence``) lies in one of the boxes, grown by 20 %."""
     frames = {f["index"]: np.asarray(f["keypoints"], float) for f in json.loads(keypoints_json.read_text())["frames"]}
     labelled = json.loads(boxes_json.read_text())["frames"]
-    on = []
+    off = []
     for index, boxes in sorted(labelled.items(), key=lambda item: int(item[0])):
         kp = frames.get(int(index))
         good = kp[kp[:, 2] >= min_confidence, :2] if kp is not None else np.zeros((0, 2))
-        if len(good) == 0:
-            on.append(False)
-            continue
-        x, y = np.median(good, axis=0)
-        on.append(any(abs(x - (x0 + x1) / 2) <= 0.6 * (x1 - x0) and abs(y - (y0 + y1) / 2) <= 0.6 * (y1 - y0)
-                      for x0, y0, x1, y1 in boxes))
-    return {"frames_checked": len(on), "on_a_person": int(sum(on)),
-            "frames_off": [int(i) for i, ok in zip(sorted(labelled, key=int), on, strict=True) if not ok],
+        x, y = np.median(good, axis=0) if len(good) else (np.nan, np.nan)
+        if not any(abs(x - (x0 + x1) / 2) <= 0.6 * (x1 - x0) and abs(y - (y0 + y1) / 2) <= 0.6 * (y1 - y0)
+                   for x0, y0, x1, y1 in boxes):
+            off.append(int(index))
+    return {"frames_checked": len(labelled), "on_a_person": len(labelled) - len(off), "frames_off": off,
             "boxes": str(boxes_json.relative_to(REPO))}
 
 
