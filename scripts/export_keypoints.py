@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             "evals": training.get("evals", [])}, *earlier]
     sidecar = {
         "what": "videomocap 2D keypoint network: ShuffleNetV2 (0.5x widths, hand-written, no pretrained weights) "
-                f"+ {'heatmap (stride 8)' if heatmap else 'SimCC'} head; one person per crop",
+                f"+ {f'heatmap (stride {net.stride})' if heatmap else 'SimCC'} head; one person per crop",
         "joint_names": list(KEYPOINT_NAMES),
         "input": {"name": "image", "shape": [1, 3, net.height, net.width], "height": net.height, "width": net.width,
                   "dtype": "float32", "layout": "NCHW RGB, 0..255 (not normalised: the model subtracts the mean "
@@ -178,7 +178,8 @@ def decoding_layout(net, config: dict) -> dict:
         return {"method": "heatmap", "stride": net.stride, "cell_centre": "cell (i, j) is centred on input pixel "
                 "(stride*j + (stride-1)/2, stride*i + (stride-1)/2)", "peak": "argmax of the spatial softmax, "
                 "parabola through the log-probabilities along its row and column", "confidence": "softmax mass "
-                "within 2 cells of the peak", "label_sigma_cells": config.get("sigma"),
+                f"within {max(1, round(16 / net.stride))} cells (16 input pixels) either side of the peak",
+                "label_sigma_cells": config.get("sigma"),
                 "flip_test": "videomocap.detection averages the mirrored crop's probabilities (left/right swapped)"}
     return {"method": "simcc", "split_ratio": net.split, "peak": "argmax of softmax, sub-bin parabola "
             "through the log-probabilities at the peak and its neighbours; coordinate = bin / split_ratio "
@@ -188,9 +189,9 @@ def decoding_layout(net, config: dict) -> dict:
 
 def config_argv(config: dict) -> list[str]:
     argv = ["scripts/train_keypoints.py"]
-    for key in ("out", "init", "synth", "synth_val", "head", "widths", "sigma", "hidden", "minutes", "eval_minutes",
-                "batch", "lr", "weight_decay", "real_ratio", "negative_ratio", "threads", "workers", "height", "width",
-                "seed"):
+    for key in ("out", "init", "synth", "synth_val", "head", "stride", "widths", "sigma", "hidden", "minutes",
+                "eval_minutes", "batch", "lr", "weight_decay", "real_ratio", "negative_ratio", "threads", "workers",
+                "height", "width", "seed"):
         if config.get(key) is not None:
             argv += [f"--{key.replace('_', '-')}", str(config[key])]
     return argv

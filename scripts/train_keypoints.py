@@ -152,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--widths", default="24,48,96,192")
     parser.add_argument("--hidden", type=int, default=192)
     parser.add_argument("--head", choices=("simcc", "heatmap"), default="simcc")
+    parser.add_argument("--stride", type=int, choices=(4, 8), default=8,
+                        help="heatmap stride; 4 adds a stride-4 refinement (--init may be a stride-8 checkpoint)")
     parser.add_argument("--sigma", type=float, default=4.0, help="label sigma in SimCC bins or heatmap cells")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -190,8 +192,13 @@ def main(argv: list[str] | None = None) -> int:
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     step, elapsed, best = 0, 0.0, -1.0
     if args.init and not (out / "last.pt").exists():
-        model.load_state_dict(torch.load(args.init, weights_only=True)["model"])
-        emit({"event": "init", "from": args.init})
+        init = torch.load(args.init, weights_only=True)
+        if isinstance(model, HeatmapNet) and model.stride == 4 and int(init["config"].get("stride") or 8) == 8:
+            fresh = model.load_stride8(init["model"])  # starts as the upsampled stride-8 heatmaps
+            emit({"event": "init", "from": args.init, "stride8_to_4": True, "new_parameters": fresh})
+        else:
+            model.load_state_dict(init["model"])
+            emit({"event": "init", "from": args.init})
     if not args.no_resume and (out / "last.pt").exists():
         state = torch.load(out / "last.pt", weights_only=True)
         model.load_state_dict(state["model"])

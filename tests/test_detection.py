@@ -86,18 +86,29 @@ def test_decode_recovers_a_gaussian_peak_sub_pixel(centre):
     assert (kp[:, 2] > 0.9).all()
 
 
+@pytest.mark.parametrize("stride", [8, 4])
 @pytest.mark.parametrize("centre", [(40.3, 77.7), (11.6, 12.1), (117.0, 148.9)])
-def test_decode_recovers_a_gaussian_heatmap_peak_sub_pixel(centre):
-    stride, h, w = 8, 20, 16
-    # a 2D Gaussian over cells; cell (i, j) is centred on input pixel (8 j + 3.5, 8 i + 3.5)
-    cx, cy = (centre[0] - 3.5) / stride, (centre[1] - 3.5) / stride
+def test_decode_recovers_a_gaussian_heatmap_peak_sub_pixel(centre, stride):
+    h, w = 160 // stride, 128 // stride
+    # a 2D Gaussian over cells; cell (i, j) is centred on input pixel (s j + (s-1)/2, s i + (s-1)/2),
+    # its sigmas the same in input pixels (10.4, 13.6) at either stride
+    c = (stride - 1) / 2
+    cx, cy = (centre[0] - c) / stride, (centre[1] - c) / stride
     j, i = np.meshgrid(np.arange(w), np.arange(h))
-    logits = -0.5 * (((j - cx) / 1.3) ** 2 + ((i - cy) / 1.7) ** 2) + 3.0
+    logits = -0.5 * (((j - cx) / (10.4 / stride)) ** 2 + ((i - cy) / (13.6 / stride)) ** 2) + 3.0
     kp = detection.decode_heatmaps(np.stack([logits, logits]), stride)
     np.testing.assert_allclose(kp[:, :2], [centre, centre], atol=1e-6)
-    assert (kp[:, 2] > 0.7).all()
+    # the confidence: the probability of the cells whose centres lie within 16 input pixels of
+    # the peak cell's, along x and along y
+    prob = np.exp(logits - logits.max())
+    prob /= prob.sum()
+    peak_i, peak_j = np.unravel_index(prob.argmax(), prob.shape)
+    near = (np.abs(i - peak_i) * stride <= 16) & (np.abs(j - peak_j) * stride <= 16)
+    np.testing.assert_allclose(kp[:, 2], prob[near].sum(), rtol=1e-9)
+    assert (kp[:, 2] > 0.5).all()
     flat = detection.decode_heatmaps(np.zeros((1, h, w)), stride)
-    assert flat[0, 2] < 0.1  # 25 of 320 cells
+    # argmax of a flat map is cell (0, 0): the cells within 16 px are a (16/s + 1)^2 corner
+    assert flat[0, 2] == pytest.approx((16 // stride + 1) ** 2 / (h * w))
 
 
 def test_decode_confidence_is_low_for_a_flat_distribution():

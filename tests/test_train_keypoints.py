@@ -68,3 +68,38 @@ def test_a_negative_crop_is_scored_against_a_uniform_heatmap():
     terms = [_cross_entropy(logits[0, k], target[0, k]) for k in range(24) if k != 3]
     terms += [_cross_entropy(logits[1, k], uniform) for k in range(24)]
     assert got == pytest.approx(np.mean(terms), rel=1e-5)
+
+
+def test_a_stride_4_network_starts_as_the_stride_8_network_it_was_loaded_from():
+    from videomocap.keypoint_model.network import HeatmapNet, build_model
+
+    torch.manual_seed(1)
+    config = {"head": "heatmap", "height": 96, "width": 64, "widths": "24,48,96,192", "hidden": 32}
+    coarse = build_model(config)
+    for module in coarse.modules():  # non-trivial batch-norm statistics, as a trained network has
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.uniform_(-0.5, 0.5)
+            module.running_var.uniform_(0.5, 2.0)
+    fine = build_model({**config, "stride": 4})
+    assert isinstance(fine, HeatmapNet) and (coarse.stride, fine.stride) == (8, 4)
+    new = fine.load_stride8(coarse.state_dict())
+    assert new and all(name.split(".")[0] in ("reduce8", "lat4", "mix4", "out4") for name in new)
+    images = torch.rand(2, 3, 96, 64) * 255
+    with torch.no_grad():
+        a, b = coarse.eval()(images), fine.eval()(images)
+    assert a.shape == (2, 24, 12, 8) and b.shape == (2, 24, 24, 16)
+    # stride-4 cell i is centred on input pixel 4 i + 1.5, stride-8 cell (4 i + 1.5 - 3.5) / 8 =
+    # i / 2 - 0.25: a bilinear interpolation between the two nearest stride-8 cells (clamped)
+    pos = np.clip(np.arange(24) / 2 - 0.25, 0, 11)
+    lo = np.floor(pos).astype(int)
+    hi = np.minimum(lo + 1, 11)
+    t = pos - lo
+    rows = a.numpy()[:, :, lo] * (1 - t)[:, None] + a.numpy()[:, :, hi] * t[:, None]
+    pos = np.clip(np.arange(16) / 2 - 0.25, 0, 7)
+    lo = np.floor(pos).astype(int)
+    hi = np.minimum(lo + 1, 7)
+    t = pos - lo
+    expected = rows[..., lo] * (1 - t) + rows[..., hi] * t
+    np.testing.assert_allclose(b.numpy(), expected, atol=1e-4)
+    with pytest.raises(ValueError, match="stride-8"):
+        fine.load_stride8({k: v for k, v in coarse.state_dict().items() if not k.startswith("out.")})

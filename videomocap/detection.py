@@ -93,12 +93,18 @@ def decode_simcc(logits_x: np.ndarray, logits_y: np.ndarray, split: float) -> np
     return np.stack([bx / split, by / split, np.sqrt(mx * my)], axis=1)
 
 
+CONFIDENCE_RADIUS_PX = 16  # a heatmap peak's confidence: its probability within this many input pixels
+
+
 def heatmap_peaks(prob: np.ndarray, stride: int) -> np.ndarray:
     """Spatial probabilities ``(K, h, w)`` (each summing to 1) -> ``(K, 3)``: x, y in input
     pixels (cell (i, j) is centred on ``(stride * j + (stride - 1) / 2, stride * i + ...)``),
     the peak refined by a parabola through the log-probabilities along its row and its column
-    (exact for a Gaussian peak), and the confidence: the probability within 2 cells of it."""
+    (exact for a Gaussian peak), and the confidence: the probability within ``CONFIDENCE_RADIUS_PX``
+    input pixels of it (a square of cells: 2 cells either side at stride 8, 4 at stride 4), so that
+    the person score means the same whatever the stride."""
     k, h, w = prob.shape
+    r = max(1, round(CONFIDENCE_RADIUS_PX / stride))
     flat = prob.reshape(k, -1).argmax(axis=1)
     i, j = flat // w, flat % w
     rows = np.arange(k)
@@ -112,8 +118,8 @@ def heatmap_peaks(prob: np.ndarray, stride: int) -> np.ndarray:
     m = logp[rows, i, j]
     dx = offset(logp[rows, i, np.maximum(j - 1, 0)], m, logp[rows, i, np.minimum(j + 1, w - 1)], (j > 0) & (j < w - 1))
     dy = offset(logp[rows, np.maximum(i - 1, 0), j], m, logp[rows, np.minimum(i + 1, h - 1), j], (i > 0) & (i < h - 1))
-    padded = np.pad(prob, ((0, 0), (2, 2), (2, 2)))
-    mass = np.array([padded[r, i[r]:i[r] + 5, j[r]:j[r] + 5].sum() for r in rows])
+    padded = np.pad(prob, ((0, 0), (r, r), (r, r)))
+    mass = np.array([padded[n, i[n]:i[n] + 2 * r + 1, j[n]:j[n] + 2 * r + 1].sum() for n in rows])
     return np.stack([stride * (j + dx) + (stride - 1) / 2, stride * (i + dy) + (stride - 1) / 2, mass], axis=1)
 
 

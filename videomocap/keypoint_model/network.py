@@ -113,19 +113,28 @@ def simcc_loss(logits_x: torch.Tensor, logits_y: torch.Tensor, target_x: torch.T
 
 
 class HeatmapNet(nn.Module):
-    """ShuffleNetV2 + a light FPN-style head -> one heatmap per keypoint at stride 8.
+    """ShuffleNetV2 + a light FPN-style head -> one heatmap per keypoint at stride 8 (or 4).
 
-    ``HeatmapNet()(x)`` with ``x (B, 3, H, W)`` RGB 0..255 returns logits ``(B, K, H/8, W/8)``;
+    ``HeatmapNet()(x)`` with ``x (B, 3, H, W)`` RGB 0..255 returns logits ``(B, K, H/s, W/s)``;
     trained with a spatial softmax against Gaussian targets (``heatmap_loss``). Convolutions
     are translation-equivariant, so the head needs no learned map from features to positions
     (SimCC's fully connected layers): it learns faster from little data.
+
+    ``stride=4`` adds a refinement at stride 4: the stride-8 logits upsampled bilinearly (cell
+    centres kept: ``align_corners=False``) plus a residual from the stem's stride-4 features and
+    a reduced copy of the stride-8 features. The residual's last convolution starts at zero, so a
+    stride-4 network loaded with a stride-8 network's weights (``load_stride8``) starts out
+    predicting exactly the upsampled stride-8 heatmaps, and training only has to learn the finer
+    detail (two hips or shoulders a few stride-8 cells apart pull into one blob at stride 8).
     """
 
     def __init__(self, n_keypoints: int = 24, height: int = 160, width: int = 128,
                  widths: tuple[int, ...] = (24, 48, 96, 192), repeats: tuple[int, ...] = (4, 8, 4),
-                 hidden: int = 96) -> None:
+                 hidden: int = 96, stride: int = 8, fine: int = 32) -> None:
         super().__init__()
-        self.n_keypoints, self.height, self.width, self.stride = n_keypoints, height, width, 8
+        if stride not in (4, 8):
+            raise ValueError(f"heatmap stride must be 4 or 8, got {stride}")
+        self.n_keypoints, self.height, self.width, self.stride = n_keypoints, height, width, stride
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
         self.stem = nn.Sequential(_conv_bn(3, widths[0], 3, 2), nn.MaxPool2d(3, 2, 1))
@@ -138,15 +147,39 @@ class HeatmapNet(nn.Module):
                                   _conv_bn(hidden, hidden, 3, groups=hidden, relu=False), _conv_bn(hidden, hidden, 1))
         self.out = nn.Conv2d(hidden, n_keypoints, 1)
         self.up = nn.Upsample(scale_factor=2, mode="nearest")
+        if stride == 4:
+            self.reduce8 = _conv_bn(hidden, fine, 1, relu=False)
+            self.lat4 = _conv_bn(widths[0], fine, 1, relu=False)
+            self.mix4 = nn.Sequential(nn.ReLU(), _conv_bn(fine, fine, 5, groups=fine, relu=False),
+                                      _conv_bn(fine, fine, 1))
+            self.out4 = nn.Conv2d(fine, n_keypoints, 1)
+            nn.init.zeros_(self.out4.weight)
+            nn.init.zeros_(self.out4.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = (x - self.mean) / self.std
-        f8 = self.s8(self.stem(x))
+        f4 = self.stem(x)
+        f8 = self.s8(f4)
         f16 = self.s16(f8)
         f32 = self.s32(f16)
         p16 = self.mix16(self.lat16(f16) + self.up(self.lat32(f32)))
         p8 = self.mix8(self.lat8(f8) + self.up(p16))
-        return self.out(p8)
+        logits8 = self.out(p8)
+        if self.stride == 8:
+            return logits8
+        up = nn.functional.interpolate  # bilinear, align_corners=False: cell centres map onto cell centres
+        coarse = up(logits8, scale_factor=2, mode="bilinear", align_corners=False)
+        g = self.lat4(f4) + up(self.reduce8(p8), scale_factor=2, mode="bilinear", align_corners=False)
+        return coarse + self.out4(self.mix4(g))
+
+    def load_stride8(self, state: dict) -> list[str]:
+        """Load a stride-8 network's ``state_dict`` into this one; the stride-4 refinement keeps
+        its initialisation (which adds nothing). Returns the names of the parameters that were
+        not in ``state``."""
+        missing, unexpected = self.load_state_dict(state, strict=False)
+        if unexpected or any(not name.startswith(("reduce8.", "lat4.", "mix4.", "out4.")) for name in missing):
+            raise ValueError(f"not a stride-8 HeatmapNet state: missing {missing}, unexpected {unexpected}")
+        return list(missing)
 
 
 def heatmap_targets(points: torch.Tensor, height: int, width: int, stride: int, sigma: float) -> torch.Tensor:
@@ -171,7 +204,10 @@ def heatmap_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 def build_model(config: dict) -> nn.Module:
     """The network a training run's ``config`` (its arguments: ``widths``, ``head``, ``height``,
-    ``width``, ``hidden``) describes; the trainer and the exporter both build it here."""
+    ``width``, ``hidden``, ``stride``) describes; the trainer and the exporter both build it here."""
     widths = tuple(int(w) for w in str(config["widths"]).split(","))
     net = HeatmapNet if config.get("head", "simcc") == "heatmap" else KeypointNet
+    if net is HeatmapNet:
+        return net(height=int(config["height"]), width=int(config["width"]), widths=widths,
+                   hidden=int(config["hidden"]), stride=int(config.get("stride") or 8))
     return net(height=int(config["height"]), width=int(config["width"]), widths=widths, hidden=int(config["hidden"]))
