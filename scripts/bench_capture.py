@@ -328,7 +328,14 @@ def real_video(tmp: Path) -> dict:
                           overlay=tmp / "real.mp4", progress=False)
     except SourceError as error:
         return {"skipped": str(error)}
-    on_person = tracked_on_person(tmp / "real_keypoints.json", REPO / "scripts" / "data" / "sports2d_demo_persons.json")
+    boxes = REPO / "scripts" / "data" / "sports2d_demo_persons.json"
+    on_person = tracked_on_person(tmp / "real_keypoints.json", boxes)
+    # the user's choice: the keypoint model alone, told to follow the man (his box in frame 0)
+    from videomocap.detection import run_detect
+
+    man = json.loads(boxes.read_text())["frames"]["0"][0]
+    run_detect(video, tmp / "real_keypoints_man.json", person=tuple(man))
+    on_person["given_the_man"] = tracked_on_person(tmp / "real_keypoints_man.json", boxes)["followed"]
     track = read_joints_json(tmp / "real.json")
     positions = track.positions
     accel = np.linalg.norm(positions[2:] - 2 * positions[1:-1] + positions[:-2], axis=-1)
@@ -348,19 +355,24 @@ def real_video(tmp: Path) -> dict:
 def tracked_on_person(keypoints_json: Path, boxes_json: Path, min_confidence: float = 0.2) -> dict:
     """Which target the tracker followed, on the frames whose persons were boxed by eye
     (``boxes_json``): a frame counts as on a person when the median of its keypoints (those
-    with confidence >= ``min_confidence``) lies in one of the boxes, grown by 20 %."""
+    with confidence >= ``min_confidence``) lies in one of the boxes, grown by 20 %;
+    ``followed`` names that person per frame (the boxes' ``who``), or "off"."""
     frames = {f["index"]: np.asarray(f["keypoints"], float) for f in json.loads(keypoints_json.read_text())["frames"]}
-    labelled = json.loads(boxes_json.read_text())["frames"]
-    off = []
+    document = json.loads(boxes_json.read_text())
+    labelled, who = document["frames"], document.get("who", {})
+    off, followed = [], {}
     for index, boxes in sorted(labelled.items(), key=lambda item: int(item[0])):
         kp = frames.get(int(index))
         good = kp[kp[:, 2] >= min_confidence, :2] if kp is not None else np.zeros((0, 2))
         x, y = np.median(good, axis=0) if len(good) else (np.nan, np.nan)
-        if not any(abs(x - (x0 + x1) / 2) <= 0.6 * (x1 - x0) and abs(y - (y0 + y1) / 2) <= 0.6 * (y1 - y0)
-                   for x0, y0, x1, y1 in boxes):
+        names = {i: name for name, i in who.get(index, {}).items()}
+        hits = [i for i, (x0, y0, x1, y1) in enumerate(boxes)
+                if abs(x - (x0 + x1) / 2) <= 0.6 * (x1 - x0) and abs(y - (y0 + y1) / 2) <= 0.6 * (y1 - y0)]
+        if not hits:
             off.append(int(index))
+        followed[index] = names.get(hits[0], f"box {hits[0]}") if hits else "off"
     return {"frames_checked": len(labelled), "on_a_person": len(labelled) - len(off), "frames_off": off,
-            "boxes": str(boxes_json.relative_to(REPO))}
+            "followed": followed, "boxes": str(boxes_json.relative_to(REPO))}
 
 
 RENDERS = Path("build/bench_capture/renders")
@@ -420,13 +432,14 @@ def keypoint_error(detected: np.ndarray, pixels: np.ndarray) -> float:
 
 def detected_keypoints(video: Path) -> np.ndarray:
     """The keypoint model on every frame of ``video`` (as ``capture`` runs it): ``(T, 24, 3)``;
-    cached beside the video under the model's sha256 (a new model is run again)."""
+    cached beside the video under the sha256 of the model and of ``videomocap/detection.py``
+    (a new model or new tracking code is run again)."""
+    from videomocap import detection
     from videomocap.capture import make_detector
-    from videomocap.detection import MODEL_PATH
     from videomocap.prior.model import sha256
     from videomocap.sources import open_source
 
-    cache = video.parent / f"keypoints_{sha256(MODEL_PATH)[:16]}.npy"
+    cache = video.parent / f"keypoints_{sha256(detection.MODEL_PATH)[:16]}_{sha256(detection.__file__)[:8]}.npy"
     if cache.exists():
         return np.load(cache)
     detector = make_detector()

@@ -191,6 +191,24 @@ def test_usage_errors_exit_2(tmp_path):
     assert main(["capture", str(SAMPLE), "-o", str(tmp_path / "x.amc"), "--fov-deg", "0"]) == 2
 
 
+def test_person_box_picks_whom_the_keypoint_model_follows(tmp_path):
+    require_data("body")
+    truth = read_keypoints(KEYPOINTS)[0]
+    seen = truth[truth[:, 2] > 0, :2]
+    (x0, y0), (x1, y1) = seen.min(axis=0) - 15, seen.max(axis=0) + 15
+    box = f"{x0:.0f},{y0:.0f},{x1:.0f},{y1:.0f}"
+    out = tmp_path / "walk.amc"
+    code = main(["capture", str(SAMPLE), "-o", str(out), "--person", box, "--max-frames", "4", "--keypoints",
+                 str(tmp_path / "kp.json")])
+    assert code == 0 and out.stat().st_size > 0
+    first = read_keypoints(tmp_path / "kp.json")[0]
+    limbs = first[5:17]
+    inside = (limbs[:, 0] >= x0) & (limbs[:, 0] <= x1) & (limbs[:, 1] >= y0) & (limbs[:, 1] <= y1)
+    assert inside.mean() >= 0.75
+    assert main(["capture", str(SAMPLE), "-o", str(out), "--person", "3,4,1,9"]) == 2
+    assert main(["capture", str(SAMPLE), "-o", str(out), "--person", box, "--keypoints-in", str(KEYPOINTS)]) == 2
+
+
 def test_intrinsics_from_fov_and_file(tmp_path):
     fx, fy, cx, cy = resolve_intrinsics((640, 480), fov_deg=90.0)
     assert fx == pytest.approx(320.0) and (cx, cy) == (319.5, 239.5)

@@ -276,9 +276,9 @@ def test_tracker_searches_every_scale_only_every_few_frames_while_nobody_is_ther
     searched = []
     real_find_person = detector.find_person
 
-    def recording(rgb, scales=None):
+    def recording(rgb, scales=None, **options):
         searched.append(scales)
-        return real_find_person(rgb, scales)
+        return real_find_person(rgb, scales, **options)
 
     detector.find_person = recording
     try:
@@ -291,6 +291,44 @@ def test_tracker_searches_every_scale_only_every_few_frames_while_nobody_is_ther
         detector.search_scales = scales_before
     assert tracker.box is None and tracker.redetections == 7
     assert searched == [None, (1.0,), (1.0,), None, (1.0,), (1.0,), None]  # None: all search_scales
+
+
+def _two_people(lsp):
+    """A grey frame with two real photographed persons side by side (LSP test photographs, each
+    scaled to 300 px high), and their boxes in it."""
+    parts, boxes, x = [], [], 40
+    for rgb, (x0, y0, x1, y1), _truth, _image in lsp[:2]:
+        scale = 300 / rgb.shape[0]
+        parts.append(cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC))
+        boxes.append((x + x0 * scale, 40 + y0 * scale, x + x1 * scale, 40 + y1 * scale))
+        x += parts[-1].shape[1] + 60
+    canvas = np.full((380, x, 3), 128, np.uint8)
+    x = 40
+    for part in parts:
+        canvas[40:40 + part.shape[0], x:x + part.shape[1]] = part
+        x += part.shape[1] + 60
+    return canvas, boxes
+
+
+def test_tracker_follows_the_person_in_the_box_it_is_given_and_finds_them_again(detector, lsp):
+    frame, boxes = _two_people(lsp)
+    left = detection.PersonTracker(detector).update(frame)  # no box: the most confident person
+    default = int(np.argmax([_inside(left[LIMBS, :2], b).mean() for b in boxes]))
+    other = 1 - default  # the person the whole-frame search does not choose by itself
+    assert _inside(left[LIMBS, :2], boxes[default]).mean() >= 0.75
+    tracker = detection.PersonTracker(detector, box=boxes[other])
+    for _ in range(3):
+        kp = tracker.update(frame)
+        assert _inside(kp[LIMBS, :2], boxes[other]).mean() >= 0.75
+    tracker.update(np.full_like(frame, 128))  # both gone: lost
+    assert tracker.box is None and tracker.last_seen is not None
+    kp = tracker.update(frame)  # both back: the search prefers the one last seen
+    assert _inside(kp[LIMBS, :2], boxes[other]).mean() >= 0.75
+    detector.follow(boxes[other])  # the same through the detector's own tracker (capture's path)
+    kp = detector.track(frame)
+    assert _inside(kp[LIMBS, :2], boxes[other]).mean() >= 0.75
+    with pytest.raises(ValueError, match="x0 < x1"):
+        detection.PersonTracker(detector, box=(10, 10, 5, 20))
 
 
 # ------------------------------------------------------------------------------------- CLI
@@ -332,6 +370,17 @@ def test_cli_detect_video(tmp_path, lsp):
     # within 10% of the frame; the first frame comes from the whole-frame search)
     limbs = np.stack([np.asarray(f["keypoints"])[LIMBS, :2] for f in doc["frames"]])
     assert np.median(np.linalg.norm(limbs[1:] - limbs[1], axis=2), axis=1).max() < 0.1 * 256
+
+
+def test_cli_detect_person_box_needs_a_video(tmp_path, lsp, capsys):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.jpg"), cv2.cvtColor(lsp[0][0], cv2.COLOR_RGB2BGR))
+    assert main(["detect", str(folder), "-o", str(tmp_path / "kp.json"), "--person", "1,2,3"]) == 2
+    assert "X0,Y0,X1,Y1" in capsys.readouterr().err
+    assert main(["detect", str(folder), "-o", str(tmp_path / "kp.json"), "--person", "5,5,50,90"]) == 2
+    assert "not in a folder of photos" in capsys.readouterr().err
+    assert not (tmp_path / "kp.json").exists()
 
 
 def test_cli_detect_bad_overlay_is_a_usage_error(tmp_path, capsys):

@@ -143,8 +143,10 @@ def _write_json(path: str | Path, value: object) -> None:
     write_text_atomic(path, json.dumps(value, separators=(",", ":")))
 
 
-def make_detector():
-    """The keypoint model (``videomocap.detection``): a callable RGB image -> ``(24, 3)``."""
+def make_detector(person: tuple[float, float, float, float] | None = None):
+    """The keypoint model (``videomocap.detection``): a callable RGB image -> ``(24, 3)``,
+    tracking from frame to frame (the person inside the ``person`` box of the first frame, if
+    given)."""
     try:
         from videomocap import detection
     except ImportError:
@@ -155,6 +157,8 @@ def make_detector():
     except (OSError, ValueError) as error:
         raise SourceError(f"the keypoint model cannot be loaded ({error}); give keypoints with --keypoints-in FILE"
                           ) from None
+    if person is not None:
+        model.follow(person)
     for name in ("track", "detect", "__call__"):
         if hasattr(model, name):
             method = getattr(model, name)
@@ -251,13 +255,14 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
             live: bool = False, height_m: float = 1.70, fov_deg: float | None = None,
             intrinsics: str | Path | None = None, keypoints_in: str | Path | None = None, detector=None,
             max_frames: int | None = None, progress: bool = True, depth_model: bool = True,
-            **source_options) -> CaptureSummary:
+            person: tuple[float, float, float, float] | None = None, **source_options) -> CaptureSummary:
     """Capture ``spec`` into ``output_amc`` (ASF at ``asf`` or beside it); see the module docstring.
 
     ``depth_model``: depth inputs use the learned depth joint detector when it is shipped
-    (False: the surface fit alone). Raises ``SourceError`` for a missing source / webcam /
-    keypoint model, ``FormatError`` for bad intrinsics or keypoint files, ``ValueError`` for bad
-    numbers.
+    (False: the surface fit alone). ``person``: a box ``(x0, y0, x1, y1)`` in the first frame
+    around the person to capture (colour inputs; default: the most confident person). Raises
+    ``SourceError`` for a missing source / webcam / keypoint model, ``FormatError`` for bad
+    intrinsics or keypoint files, ``ValueError`` for bad numbers.
     """
     if is_depth_input(spec):
         from videomocap.capture_depth import capture_depth
@@ -267,6 +272,10 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
                              **source_options)
     if not 0.5 < height_m < 2.6:
         raise ValueError(f"--height-m must be between 0.5 and 2.6, got {height_m}")
+    if person is not None:
+        from videomocap.detection import check_box
+
+        person = check_box(person)
     output_amc = Path(output_amc)
     asf_path = Path(asf) if asf else output_amc.with_suffix(".asf")
     for path in (output_amc, asf_path, joints, keypoints, overlay):
@@ -279,7 +288,8 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
     with one_blas_thread():  # the fitter's tiny matrices: BLAS threads only spin
         return run(spec, output_amc, asf_path, joints=joints, keypoints_out=keypoints, overlay=overlay,
                    use_prior=use_prior, height_m=height_m, fov_deg=fov_deg, intrinsics=intrinsics, given=given,
-                   detector=detector, max_frames=max_frames, progress=progress, source_options=source_options)
+                   detector=detector, max_frames=max_frames, progress=progress, source_options=source_options,
+                   person=person)
 
 
 def _bar(total, progress: bool, desc: str):
@@ -297,7 +307,8 @@ def _keypoints_of(frame, given, detector) -> np.ndarray:
 
 
 def _capture_offline(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_out, overlay, use_prior, height_m,
-                     fov_deg, intrinsics, given, detector, max_frames, progress, source_options) -> CaptureSummary:
+                     fov_deg, intrinsics, given, detector, max_frames, progress, source_options,
+                     person=None) -> CaptureSummary:
     from videomocap.fitting.monocular import fit_clip
     from videomocap.skeleton import Motion, save_amc, save_asf
 
@@ -306,7 +317,7 @@ def _capture_offline(spec, output_amc: Path, asf_path: Path, *, joints, keypoint
     indices, stamps, points = [], [], []
     with _open(spec, source_options) as source:
         if given is None and detector is None:  # after the source: "no webcam" comes first
-            detector = make_detector()
+            detector = make_detector(person)
         size = source.size if source.width else None
         fps = float(source.fps or 30.0)
         source_intrinsics = source.intrinsics
@@ -394,7 +405,8 @@ def _encode(path, images, size, fps, write_mp4) -> None:
 
 
 def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_out, overlay, use_prior, height_m,
-                  fov_deg, intrinsics, given, detector, max_frames, progress, source_options) -> CaptureSummary:
+                  fov_deg, intrinsics, given, detector, max_frames, progress, source_options,
+                  person=None) -> CaptureSummary:
     from videomocap import acclaim
     from videomocap.body import Body
     from videomocap.fitting import bones, contacts
@@ -414,7 +426,7 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
     rows: dict[str, list] = {"index": [], "stamp": [], "kp": [], "camera_dofs": []}
     with _open(spec, source_options) as source:
         if given is None and detector is None:
-            detector = make_detector()
+            detector = make_detector(person)
         fps = float(source.fps or 30.0)
         first = None
         frames = iter(source)

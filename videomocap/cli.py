@@ -66,6 +66,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 # Subcommands are registered below, one function each (keep them thin).
 
 
+def _person_box(text: str) -> tuple[float, float, float, float]:
+    """``--person X0,Y0,X1,Y1`` -> four floats (a box in pixels, x0 < x1 and y0 < y1)."""
+    try:
+        x0, y0, x1, y1 = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X0,Y0,X1,Y1 in pixels, got {text!r}") from None
+    if not (x0 < x1 and y0 < y1):
+        raise argparse.ArgumentTypeError(f"expected x0 < x1 and y0 < y1, got {text!r}")
+    return x0, y0, x1, y1
+
+
 def _motion_from_args(amc: str, asf: str | None, fps: float | None):
     """Load ``amc`` on ``asf`` (or the ASF beside it)."""
     from videomocap.skeleton import find_asf, load_amc, load_asf
@@ -560,6 +571,9 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fov-deg", type=float, help="horizontal field of view guess (default 60)")
     p.add_argument("--intrinsics", metavar="FILE", help="camera intrinsics JSON (fx, fy, cx, cy, width, height)")
     p.add_argument("--max-frames", type=int, help="stop after this many frames")
+    p.add_argument("--person", metavar="X0,Y0,X1,Y1", type=_person_box,
+                   help="a box around the person to capture in the first frame, in pixels (default: the most "
+                   "confident person)")
 
     def run(args: argparse.Namespace) -> int:
         from pathlib import Path
@@ -587,6 +601,10 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
             options["max_frames"] = args.max_frames
         if args.no_depth_model:
             options["depth_model"] = False
+        if args.person is not None:
+            if args.keypoints_in:
+                raise UsageError("--person picks whom the keypoint model follows; it does nothing with --keypoints-in")
+            options["person"] = args.person
         if args.input is None:
             print("videomocap capture: no INPUT, using the default webcam", file=sys.stderr)
         summary = capture(
@@ -618,16 +636,23 @@ def _add_detect(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--overlay", metavar="OUT.mp4", help="the frames with the keypoints drawn (H.264)")
     p.add_argument("--model", metavar="MODEL.onnx", help="another keypoint model (with its .json sidecar)")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime threads (default 2)")
+    p.add_argument("--person", metavar="X0,Y0,X1,Y1", type=_person_box,
+                   help="video: a box around the person to follow in the first frame, in pixels (default: the "
+                   "most confident person)")
 
     def run(args: argparse.Namespace) -> int:
+        from pathlib import Path
+
         from videomocap.detection import run_detect
 
         if args.overlay and not str(args.overlay).lower().endswith(".mp4"):
             raise UsageError(f"--overlay must end in .mp4, got {args.overlay!r}")
         if args.threads < 1:
             raise UsageError(f"--threads must be >= 1, got {args.threads}")
+        if args.person is not None and Path(args.input).is_dir():
+            raise UsageError("--person picks the person to follow in a video, not in a folder of photos")
         result = run_detect(args.input, args.output, overlay=args.overlay, model_path=args.model,
-                            threads=args.threads)
+                            threads=args.threads, person=args.person)
         print(f"videomocap detect: {result['frames']} frames in {result['seconds']:.2f} s "
               f"({result['fps']:.1f} fps) -> {args.output}")
         return 0

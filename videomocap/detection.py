@@ -304,20 +304,31 @@ class KeypointDetector:
             raise ValueError(f"expected an RGB image (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
         return rgb
 
-    def find_person(self, rgb: np.ndarray, scales: tuple[float, ...] | None = None) -> np.ndarray:
+    def find_person(self, rgb: np.ndarray, scales: tuple[float, ...] | None = None,
+                    near: tuple[float, float, float, float] | None = None, min_score: float = 0.4) -> np.ndarray:
         """Search the whole image: a pass over it (letterboxed) and over the windows of
         ``search_windows`` at ``scales`` (default ``search_scales``), keep the most confident,
         then twice a pass on the box of the last keypoints; the most confident of these
-        (``person_score``) is the answer."""
+        (``person_score``) is the answer. With ``near`` (a box ``x0, y0, x1, y1``: where the
+        person was last seen), the windows' finds scoring ``min_score`` or more compete on
+        their distance to it instead, so that a tracker that lost its person picks it up again
+        rather than the most confident other person in the frame."""
         h, w = rgb.shape[:2]
         candidates = search_windows(h, w, self.aspect, self.search_scales if scales is None else scales)
-        found = max((self.infer(rgb, c, s) for c, s in candidates), key=person_score)
+        finds = [self.infer(rgb, c, s) for c, s in candidates]
+        found = max(finds, key=person_score)
+        if near is not None:
+            confident = [kp for kp in finds if person_score(kp) >= min_score and box_from_keypoints(kp) is not None]
+            if confident:
+                found = min(confident, key=lambda kp: box_distance(box_from_keypoints(kp), near))
         tried = [found]
         for _ in range(2):
             box = box_from_keypoints(tried[-1])
             if box is None:
                 break
             tried.append(self.infer(rgb, *roi_from_box(box, self.aspect, 1.25)))
+        if near is not None and person_score(tried[-1]) >= min_score:
+            return tried[-1]  # the refined find near the person, not a more confident one elsewhere
         return max(tried, key=person_score)
 
     def detect(self, rgb: np.ndarray, roi: tuple[float, float, float, float] | None = None) -> np.ndarray:
@@ -333,6 +344,11 @@ class KeypointDetector:
             self._tracker = PersonTracker(self)
         return self._tracker.update(rgb)
 
+    def follow(self, box: tuple[float, float, float, float] | None) -> None:
+        """Start ``track`` afresh on the person inside ``box`` (``x0, y0, x1, y1`` pixels of the
+        next frame; None: the most confident person the whole-frame search finds)."""
+        self._tracker = PersonTracker(self, box=box)
+
 
 class PersonTracker:
     """Single-person tracking as BlazePose does: the region of interest of each frame is the
@@ -341,18 +357,26 @@ class PersonTracker:
     ``update(rgb) -> (24, 3)``; ``redetections`` counts the whole-frame searches. While
     nobody is found, only every ``full_search_every``-th frame searches at all the detector's
     ``search_scales`` (the others at the frame's height only), so that an empty scene does
-    not slow a live capture down to a few frames per second."""
+    not slow a live capture down to a few frames per second.
 
-    def __init__(self, detector: KeypointDetector, min_score: float = 0.4, full_search_every: int = 3) -> None:
+    ``box`` (``x0, y0, x1, y1``, pixels of the first frame) says which person to follow in a
+    frame with several. Once the person has been seen, a whole-frame search prefers the
+    confident find nearest to where they were last seen (``find_person(near=...)``) over the
+    most confident one, so the tracker does not jump to another person when it loses its own
+    for a few frames."""
+
+    def __init__(self, detector: KeypointDetector, min_score: float = 0.4, full_search_every: int = 3,
+                 box: tuple[float, float, float, float] | None = None) -> None:
         self.detector = detector
         self.min_score = float(min_score)
         self.full_search_every = max(1, int(full_search_every))
-        self.box: tuple[float, float, float, float] | None = None
+        self.box: tuple[float, float, float, float] | None = None if box is None else check_box(box)
+        self.last_seen = self.box  # where the person was last found: kept across losses
         self.redetections = 0
         self._lost = 0  # frames since the person was last found
 
     def reset(self) -> None:
-        self.box = None
+        self.box = self.last_seen = None
         self._lost = 0
 
     def update(self, rgb: np.ndarray) -> np.ndarray:
@@ -363,21 +387,42 @@ class PersonTracker:
         if kp is None or person_score(kp) < self.min_score:
             self.redetections += 1
             full = self._lost % self.full_search_every == 0
-            found = self.detector.find_person(rgb, None if full else (1.0,))
+            found = self.detector.find_person(rgb, None if full else (1.0,), near=self.last_seen,
+                                              min_score=self.min_score)
             if kp is None or person_score(found) > person_score(kp):
                 kp = found
         self.box = box_from_keypoints(kp) if person_score(kp) >= self.min_score else None
+        if self.box is not None:
+            self.last_seen = self.box
         self._lost = 0 if self.box is not None else self._lost + 1
         return kp
 
 
-def detect_video(source, detector: KeypointDetector | None = None) -> Iterator[tuple[object, np.ndarray]]:
+def check_box(box) -> tuple[float, float, float, float]:
+    """``box`` as ``(x0, y0, x1, y1)`` floats; ``ValueError`` unless x0 < x1 and y0 < y1."""
+    try:
+        x0, y0, x1, y1 = (float(v) for v in box)
+    except (TypeError, ValueError):
+        raise ValueError(f"a person box is x0,y0,x1,y1 (pixels), got {box!r}") from None
+    if not (np.isfinite([x0, y0, x1, y1]).all() and x0 < x1 and y0 < y1):
+        raise ValueError(f"a person box needs x0 < x1 and y0 < y1, got {box!r}")
+    return x0, y0, x1, y1
+
+
+def box_distance(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> float:
+    """The distance between the centres of boxes ``a`` and ``b`` (pixels)."""
+    return float(np.hypot((a[0] + a[2] - b[0] - b[2]) / 2, (a[1] + a[3] - b[1] - b[3]) / 2))
+
+
+def detect_video(source, detector: KeypointDetector | None = None,
+                 person: tuple[float, float, float, float] | None = None) -> Iterator[tuple[object, np.ndarray]]:
     """``(frame, keypoints (24, 3))`` for each frame of ``source`` (a ``FrameSource`` or
-    anything ``open_source`` opens), tracked with a ``PersonTracker``."""
+    anything ``open_source`` opens), tracked with a ``PersonTracker`` (from the ``person``
+    box of the first frame, if given)."""
     from videomocap.sources import FrameSource, open_source
 
     detector = detector or KeypointDetector()
-    tracker = PersonTracker(detector)
+    tracker = PersonTracker(detector, box=person)
     own = not isinstance(source, FrameSource)
     src = open_source(source) if own else source
     try:
@@ -443,11 +488,13 @@ def _frame_record(index: int, image: str | None, keypoints: np.ndarray) -> dict:
 
 
 def run_detect(input_path: str | Path, output: str | Path, overlay: str | Path | None = None,
-               model_path: str | Path | None = None, threads: int = 2) -> dict:
+               model_path: str | Path | None = None, threads: int = 2,
+               person: tuple[float, float, float, float] | None = None) -> dict:
     """``videomocap detect``: keypoints of ``input_path`` (a folder of images, one person each,
-    or anything ``open_source`` reads: tracked) written to ``output`` (KP.json), and with
-    ``overlay`` an H.264 mp4 of the skeletons drawn on the frames (streamed, not held in
-    memory). Returns ``{"frames": n, "seconds": s, "fps": n / s}``."""
+    or anything ``open_source`` reads: tracked, from the ``person`` box of the first frame if
+    given) written to ``output`` (KP.json), and with ``overlay`` an H.264 mp4 of the skeletons
+    drawn on the frames (streamed, not held in memory). Returns ``{"frames": n, "seconds": s,
+    "fps": n / s}``."""
     import time
 
     detector = KeypointDetector(model_path, threads=threads)
@@ -455,6 +502,8 @@ def run_detect(input_path: str | Path, output: str | Path, overlay: str | Path |
     start = time.perf_counter()
     path = Path(input_path)
     folder_images = image_files(path) if path.is_dir() else []
+    if folder_images and person is not None:
+        raise ValueError(f"{path}: a person box picks the person to follow in a video, not in a folder of photos")
     if folder_images:  # photos, one person each: searched one by one, no tracking
         size = _largest(folder_images)
         drawn = _detect_folder(detector, folder_images, records, bool(overlay))
@@ -464,7 +513,7 @@ def run_detect(input_path: str | Path, output: str | Path, overlay: str | Path |
 
         with open_source(input_path) as source:
             drawn = (draw_keypoints(frame.color, kp) if overlay else None
-                     for frame, kp in _recorded(detect_video(source, detector), records))
+                     for frame, kp in _recorded(detect_video(source, detector, person), records))
             _consume(drawn, overlay, (source.width, source.height), source.fps or 30.0)
     seconds = time.perf_counter() - start
     write_keypoints_json(output, records)
