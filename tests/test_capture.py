@@ -207,6 +207,7 @@ def test_person_box_picks_whom_the_keypoint_model_follows(tmp_path):
     assert inside.mean() >= 0.75
     assert main(["capture", str(SAMPLE), "-o", str(out), "--person", "3,4,1,9"]) == 2
     assert main(["capture", str(SAMPLE), "-o", str(out), "--person", box, "--keypoints-in", str(KEYPOINTS)]) == 2
+    assert main(["capture", "take.oni", "-o", str(out), "--person", box]) == 2  # depth: no keypoint model to steer
 
 
 def test_intrinsics_from_fov_and_file(tmp_path):

@@ -267,6 +267,9 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
     if is_depth_input(spec):
         from videomocap.capture_depth import capture_depth
 
+        if person is not None:
+            raise ValueError("person: a box picks whom the colour keypoint model follows; depth inputs have none")
+
         return capture_depth(spec, output_amc, asf=asf, joints=joints, overlay=overlay, use_prior=use_prior,
                              live=live, progress=progress, max_frames=max_frames, depth_model=depth_model,
                              **source_options)

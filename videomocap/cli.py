@@ -602,8 +602,12 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
         if args.no_depth_model:
             options["depth_model"] = False
         if args.person is not None:
+            from videomocap.capture import is_depth_input
+
             if args.keypoints_in:
                 raise UsageError("--person picks whom the keypoint model follows; it does nothing with --keypoints-in")
+            if args.input is not None and is_depth_input(args.input):
+                raise UsageError("--person applies to colour inputs; the depth fitter segments the nearest person")
             options["person"] = args.person
         if args.input is None:
             print("videomocap capture: no INPUT, using the default webcam", file=sys.stderr)
