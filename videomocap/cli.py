@@ -67,14 +67,19 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _person_box(text: str) -> tuple[float, float, float, float]:
-    """``--person X0,Y0,X1,Y1`` -> four floats (a box in pixels, x0 < x1 and y0 < y1)."""
+    """``--person X0,Y0,X1,Y1`` -> four floats, checked by ``detection.check_box``."""
+    from videomocap.detection import check_box
+
     try:
-        x0, y0, x1, y1 = (float(v) for v in text.split(","))
+        values = [float(v) for v in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X0,Y0,X1,Y1 in pixels, got {text!r}") from None
-    if not (x0 < x1 and y0 < y1):
-        raise argparse.ArgumentTypeError(f"expected x0 < x1 and y0 < y1, got {text!r}")
-    return x0, y0, x1, y1
+        values = []
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"expected X0,Y0,X1,Y1 in pixels, got {text!r}")
+    try:
+        return check_box(values)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _motion_from_args(amc: str, asf: str | None, fps: float | None):

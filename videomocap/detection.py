@@ -318,9 +318,10 @@ class KeypointDetector:
         finds = [self.infer(rgb, c, s) for c, s in candidates]
         found = max(finds, key=person_score)
         if near is not None:
-            confident = [kp for kp in finds if person_score(kp) >= min_score and box_from_keypoints(kp) is not None]
+            boxes = [box_from_keypoints(kp) if person_score(kp) >= min_score else None for kp in finds]
+            confident = [(box_distance(box, near), n) for n, box in enumerate(boxes) if box is not None]
             if confident:
-                found = min(confident, key=lambda kp: box_distance(box_from_keypoints(kp), near))
+                found = finds[min(confident)[1]]
         tried = [found]
         for _ in range(2):
             box = box_from_keypoints(tried[-1])
