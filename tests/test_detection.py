@@ -312,10 +312,10 @@ def _two_people(lsp):
 
 def test_tracker_follows_the_person_in_the_box_it_is_given_and_finds_them_again(detector, lsp):
     frame, boxes = _two_people(lsp)
-    left = detection.PersonTracker(detector).update(frame)  # no box: the most confident person
-    default = int(np.argmax([_inside(left[LIMBS, :2], b).mean() for b in boxes]))
+    chosen = detection.PersonTracker(detector).update(frame)  # no box: the most confident person
+    default = int(np.argmax([_inside(chosen[LIMBS, :2], b).mean() for b in boxes]))
     other = 1 - default  # the person the whole-frame search does not choose by itself
-    assert _inside(left[LIMBS, :2], boxes[default]).mean() >= 0.75
+    assert _inside(chosen[LIMBS, :2], boxes[default]).mean() >= 0.75
     tracker = detection.PersonTracker(detector, box=boxes[other])
     for _ in range(3):
         kp = tracker.update(frame)

@@ -70,6 +70,17 @@ def test_a_negative_crop_is_scored_against_a_uniform_heatmap():
     assert got == pytest.approx(np.mean(terms), rel=1e-5)
 
 
+def _to_stride_4(values: np.ndarray, axis: int) -> np.ndarray:
+    """Stride-8 cells along ``axis`` -> twice as many stride-4 cells: stride-4 cell i is centred
+    on input pixel 4 i + 1.5, which is stride-8 cell (4 i + 1.5 - 3.5) / 8 = i / 2 - 0.25, so a
+    linear interpolation between the two nearest stride-8 cells (clamped at the edges)."""
+    n = values.shape[axis]
+    pos = np.clip(np.arange(2 * n) / 2 - 0.25, 0, n - 1)
+    lo = np.floor(pos).astype(int)
+    t = (pos - lo).reshape([-1 if d == axis else 1 for d in range(values.ndim)])
+    return np.take(values, lo, axis) * (1 - t) + np.take(values, np.minimum(lo + 1, n - 1), axis) * t
+
+
 def test_a_stride_4_network_starts_as_the_stride_8_network_it_was_loaded_from():
     from videomocap.keypoint_model.network import HeatmapNet, build_model
 
@@ -88,18 +99,7 @@ def test_a_stride_4_network_starts_as_the_stride_8_network_it_was_loaded_from():
     with torch.no_grad():
         a, b = coarse.eval()(images), fine.eval()(images)
     assert a.shape == (2, 24, 12, 8) and b.shape == (2, 24, 24, 16)
-    # stride-4 cell i is centred on input pixel 4 i + 1.5, stride-8 cell (4 i + 1.5 - 3.5) / 8 =
-    # i / 2 - 0.25: a bilinear interpolation between the two nearest stride-8 cells (clamped)
-    pos = np.clip(np.arange(24) / 2 - 0.25, 0, 11)
-    lo = np.floor(pos).astype(int)
-    hi = np.minimum(lo + 1, 11)
-    t = pos - lo
-    rows = a.numpy()[:, :, lo] * (1 - t)[:, None] + a.numpy()[:, :, hi] * t[:, None]
-    pos = np.clip(np.arange(16) / 2 - 0.25, 0, 7)
-    lo = np.floor(pos).astype(int)
-    hi = np.minimum(lo + 1, 7)
-    t = pos - lo
-    expected = rows[..., lo] * (1 - t) + rows[..., hi] * t
+    expected = _to_stride_4(_to_stride_4(a.numpy(), axis=2), axis=3)
     np.testing.assert_allclose(b.numpy(), expected, atol=1e-4)
     with pytest.raises(ValueError, match="stride-8"):
         fine.load_stride8({k: v for k, v in coarse.state_dict().items() if not k.startswith("out.")})
