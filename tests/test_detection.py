@@ -220,6 +220,13 @@ def test_search_windows_tile_the_frame_at_each_scale(height, width):
         assert covered.all(), fraction
 
 
+def _person_crop(rgb: np.ndarray, box, grow: float = 1.25) -> np.ndarray:
+    x0, y0, x1, y1 = box
+    cx, cy, w, h = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * grow, (y1 - y0) * grow
+    a, b = int(max(0, cx - w / 2)), int(max(0, cy - h / 2))
+    return rgb[b:int(min(rgb.shape[0], cy + h / 2)), a:int(min(rgb.shape[1], cx + w / 2))]
+
+
 def test_whole_frame_search_finds_a_person_a_quarter_of_the_frame_high(detector, lsp, data_dir):
     """A real photographed person (the box grown 1.25x), 180 px high, in a 1280x720 frame of a
     person-free photo: the windows at half the frame's height (``search_scales``) bring them
@@ -228,10 +235,8 @@ def test_whole_frame_search_finds_a_person_a_quarter_of_the_frame_high(detector,
     background = cv2.cvtColor(cv2.imread(str(data_dir / "backgrounds" / "bg_0001.jpg")), cv2.COLOR_BGR2RGB)
     background = cv2.resize(background, (1280, 720), interpolation=cv2.INTER_CUBIC)
     shares = []
-    for rgb, (x0, y0, x1, y1), _truth, _image in lsp:
-        cx, cy, w, h = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * 1.25, (y1 - y0) * 1.25
-        a, b = int(max(0, cx - w / 2)), int(max(0, cy - h / 2))
-        crop = rgb[b:int(min(rgb.shape[0], cy + h / 2)), a:int(min(rgb.shape[1], cx + w / 2))]
+    for rgb, box, _truth, _image in lsp:
+        crop = _person_crop(rgb, box)
         scale = 180 / crop.shape[0]
         crop = cv2.resize(crop, (int(crop.shape[1] * scale), 180), interpolation=cv2.INTER_AREA)
         frame = background.copy()
@@ -239,6 +244,26 @@ def test_whole_frame_search_finds_a_person_a_quarter_of_the_frame_high(detector,
         kp = detector.detect(frame)
         shares.append(_inside(kp[LIMBS, :2], (900, 450, 900 + crop.shape[1], 630), grow=1.0).mean())
     assert np.mean(shares) >= 0.8, shares
+
+
+def test_photo_filled_by_its_person_keeps_the_search_pass_and_a_small_person_is_refined(detector, lsp, data_dir):
+    """``detect(photo)``: a person who fills the photo (a real LSP person, the box grown 1.25x)
+    is answered by one of the whole-image search's own passes, not re-framed by the passes on
+    its box; the same person small in a large frame gets those passes (``find_person``)."""
+    rgb, box, _truth, _image = lsp[0]
+    crop = np.ascontiguousarray(_person_crop(rgb, box))
+    h, w = crop.shape[:2]
+    finds = [detector.infer(crop, c, s) for c, s in detection.search_windows(h, w, detector.aspect,
+                                                                               detector.search_scales)]
+    kp = detector.detect(crop)
+    assert any(np.array_equal(kp, f) for f in finds)
+    x0, y0, x1, y1 = detection.box_from_keypoints(kp)
+    assert max((x1 - x0) / w, (y1 - y0) / h) >= detection.PHOTO_FILLS
+    background = cv2.cvtColor(cv2.imread(str(data_dir / "backgrounds" / "bg_0001.jpg")), cv2.COLOR_BGR2RGB)
+    frame = cv2.resize(background, (1280, 720), interpolation=cv2.INTER_CUBIC)
+    small = cv2.resize(crop, (int(w * 180 / h), 180), interpolation=cv2.INTER_AREA)
+    frame[450:630, 900:900 + small.shape[1]] = small
+    np.testing.assert_array_equal(detector.detect(frame), detector.find_person(frame))
 
 
 def test_tracker_redetects_after_the_person_is_lost(detector, lsp):

@@ -3,7 +3,8 @@
 ``KeypointDetector().detect(rgb, roi=None)`` returns the 24 ``KEYPOINT_NAMES`` of one person as
 ``(24, 3)``: x, y in pixels of ``rgb`` and a confidence in [0, 1]. Without a ``roi`` it first
 runs a low-resolution pass over the whole image (letterboxed into the network input) to find
-the person, then the full-resolution pass on the region around what it found.
+the person, then, unless the person already fills half the image (``PHOTO_FILLS``), passes on
+the region around what it found.
 ``PersonTracker`` does what BlazePose does on video: the region of interest of frame t+1 is
 taken from the keypoints of frame t, and the person is found again from the whole frame when
 the confidence drops. ``detect_video(source)`` iterates ``(frame, keypoints)``.
@@ -29,6 +30,11 @@ import numpy as np
 from videomocap.body import KEYPOINT_NAMES
 
 MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "keypoints.onnx"
+# ``detect(rgb)`` without a region (photos): a person whose first find spans at least this
+# fraction of the image keeps that find, without the passes on its box. On the LSP val crops
+# (the selection set; the person fills about 0.8 of a crop) with attempt 10's model: PCK 61.8
+# with the passes, 62.6 without them for any threshold from 0.4 to 0.8 (attempt 8: 57.6 / 58.2)
+PHOTO_FILLS = 0.5
 
 
 def roi_from_box(box: tuple[float, float, float, float], aspect: float, scale: float = 1.25
@@ -305,14 +311,18 @@ class KeypointDetector:
         return rgb
 
     def find_person(self, rgb: np.ndarray, scales: tuple[float, ...] | None = None,
-                    near: tuple[float, float, float, float] | None = None, min_score: float = 0.4) -> np.ndarray:
+                    near: tuple[float, float, float, float] | None = None, min_score: float = 0.4,
+                    fills: float | None = None) -> np.ndarray:
         """Search the whole image: a pass over it (letterboxed) and over the windows of
         ``search_windows`` at ``scales`` (default ``search_scales``), keep the most confident,
         then twice a pass on the box of the last keypoints; the most confident of these
         (``person_score``) is the answer. With ``near`` (a box ``x0, y0, x1, y1``: where the
         person was last seen), the windows' finds scoring ``min_score`` or more compete on
         their distance to it instead, so that a tracker that lost its person picks it up again
-        rather than the most confident other person in the frame."""
+        rather than the most confident other person in the frame. With ``fills``, a find whose
+        keypoint box spans at least that fraction of the image's width or height is the
+        answer as it is: it was seen at about the scale the network was trained at, and the
+        passes on its box only re-frame it (see ``PHOTO_FILLS``)."""
         h, w = rgb.shape[:2]
         candidates = search_windows(h, w, self.aspect, self.search_scales if scales is None else scales)
         finds = [self.infer(rgb, c, s) for c, s in candidates]
@@ -322,6 +332,10 @@ class KeypointDetector:
             confident = [(box_distance(box, near), n) for n, box in enumerate(boxes) if box is not None]
             if confident:
                 found = finds[min(confident)[1]]
+        if fills is not None:
+            box = box_from_keypoints(found)
+            if box is not None and max((box[2] - box[0]) / w, (box[3] - box[1]) / h) >= fills:
+                return found
         tried = [found]
         for _ in range(2):
             box = box_from_keypoints(tried[-1])
@@ -336,7 +350,7 @@ class KeypointDetector:
         """Keypoints ``(24, 3)`` of the one person in ``rgb`` (see the class docstring)."""
         rgb = self._check(rgb)
         if roi is None:
-            return self.find_person(rgb)
+            return self.find_person(rgb, fills=PHOTO_FILLS)
         return self.infer(rgb, *roi_from_box(roi, self.aspect, 1.25))
 
     def track(self, rgb: np.ndarray) -> np.ndarray:
