@@ -349,6 +349,14 @@ def test_tracker_follows_the_person_in_the_box_it_is_given_and_finds_them_again(
     assert tracker.box is None and tracker.last_seen is not None
     kp = tracker.update(frame)  # both back: the search prefers the one last seen
     assert _inside(kp[LIMBS, :2], boxes[other]).mean() >= 0.75
+    # last seen out of the frame beyond the other person, farther than NEAR_REACH of their
+    # heights from both: no evidence for either (the nearer is the other), so the most
+    # confident person, as with no one last seen
+    x0, y0, x1, y1 = boxes[other]
+    shift = (detection.NEAR_REACH + 0.1) * (y1 - y0) + abs(boxes[other][0] - boxes[default][0])
+    shift *= 1 if x0 > boxes[default][0] else -1
+    kp = detector.find_person(frame, near=(x0 + shift, y0, x1 + shift, y1))
+    assert _inside(kp[LIMBS, :2], boxes[default]).mean() >= 0.75
     detector.follow(boxes[other])  # the same through the detector's own tracker (capture's path)
     kp = detector.track(frame)
     assert _inside(kp[LIMBS, :2], boxes[other]).mean() >= 0.75

@@ -35,6 +35,12 @@ MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "keypoints.onnx
 # (the selection set; the person fills about 0.8 of a crop) with attempt 10's model: PCK 61.8
 # with the passes, 62.6 without them for any threshold from 0.4 to 0.8 (attempt 8: 57.6 / 58.2)
 PHOTO_FILLS = 0.5
+# a tracker that lost its person prefers the confident find nearest to where they were last
+# seen only within this many of their heights: farther away a find is no evidence of the same
+# person, and the most confident one is the better guess (on the real video, once the person
+# walked out of the frame, the nearest confident find was the sun's lens flare, the most
+# confident the other person)
+NEAR_REACH = 1.5
 
 
 def roi_from_box(box: tuple[float, float, float, float], aspect: float, scale: float = 1.25
@@ -317,9 +323,11 @@ class KeypointDetector:
         ``search_windows`` at ``scales`` (default ``search_scales``), keep the most confident,
         then twice a pass on the box of the last keypoints; the most confident of these
         (``person_score``) is the answer. With ``near`` (a box ``x0, y0, x1, y1``: where the
-        person was last seen), the windows' finds scoring ``min_score`` or more compete on
-        their distance to it instead, so that a tracker that lost its person picks it up again
-        rather than the most confident other person in the frame. With ``fills``, a find whose
+        person was last seen), the windows' finds scoring ``min_score`` or more and within
+        ``NEAR_REACH`` of its heights compete on their distance to it instead, so that a tracker
+        that lost its person picks it up again rather than the most confident other person in
+        the frame; with no such find nearby (the person left the frame), the most confident
+        find anywhere is the answer, as without ``near``. With ``fills``, a find whose
         keypoint box spans at least that fraction of the image's width or height is the
         answer as it is: it was seen at about the scale the network was trained at, and the
         passes on its box only re-frame it (see ``PHOTO_FILLS``)."""
@@ -327,11 +335,14 @@ class KeypointDetector:
         candidates = search_windows(h, w, self.aspect, self.search_scales if scales is None else scales)
         finds = [self.infer(rgb, c, s) for c, s in candidates]
         found = max(finds, key=person_score)
+        nearby = False
         if near is not None:
+            reach = NEAR_REACH * (near[3] - near[1])
             boxes = [box_from_keypoints(kp) if person_score(kp) >= min_score else None for kp in finds]
-            confident = [(box_distance(box, near), n) for n, box in enumerate(boxes) if box is not None]
+            distances = [(box_distance(box, near), n) for n, box in enumerate(boxes) if box is not None]
+            confident = [(d, n) for d, n in distances if d <= reach]
             if confident:
-                found = finds[min(confident)[1]]
+                found, nearby = finds[min(confident)[1]], True
         if fills is not None:
             box = box_from_keypoints(found)
             if box is not None and max((box[2] - box[0]) / w, (box[3] - box[1]) / h) >= fills:
@@ -342,7 +353,7 @@ class KeypointDetector:
             if box is None:
                 break
             tried.append(self.infer(rgb, *roi_from_box(box, self.aspect, 1.25)))
-        if near is not None and person_score(tried[-1]) >= min_score:
+        if nearby and person_score(tried[-1]) >= min_score:
             return tried[-1]  # the refined find near the person, not a more confident one elsewhere
         return max(tried, key=person_score)
 
