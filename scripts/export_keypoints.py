@@ -189,9 +189,9 @@ def decoding_layout(net, config: dict) -> dict:
 
 def config_argv(config: dict) -> list[str]:
     argv = ["scripts/train_keypoints.py"]
-    for key in ("out", "init", "synth", "synth_val", "head", "stride", "widths", "sigma", "hidden", "minutes",
-                "eval_minutes", "batch", "lr", "weight_decay", "real_ratio", "negative_ratio", "threads", "workers",
-                "height", "width", "seed"):
+    for key in ("out", "init", "synth", "synth_val", "head", "stride", "widths", "grow", "sigma", "hidden", "minutes",
+                "eval_minutes", "batch", "lr", "grown_lr_scale", "weight_decay", "real_ratio", "negative_ratio",
+                "threads", "workers", "height", "width", "seed"):
         if config.get(key) is not None:
             argv += [f"--{key.replace('_', '-')}", str(config[key])]
     return argv

@@ -31,6 +31,7 @@ from videomocap.body import data_root
 from videomocap.detection import decode_heatmaps, decode_simcc, person_score
 from videomocap.keypoint_model import data
 from videomocap.keypoint_model.network import (
+    GrowBlock,
     HeatmapNet,
     build_model,
     heatmap_loss,
@@ -154,6 +155,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--head", choices=("simcc", "heatmap"), default="simcc")
     parser.add_argument("--stride", type=int, choices=(4, 8), default=8,
                         help="heatmap stride; 4 adds a stride-4 refinement (--init may be a stride-8 checkpoint)")
+    parser.add_argument("--grow", default="0,0,0",
+                        help="GrowBlocks after the stride-8, 16 and 32 stages (start as the identity: --init may be "
+                             "a checkpoint with fewer)")
+    parser.add_argument("--grown-lr-scale", type=float, default=1.0,
+                        help="the GrowBlocks' learning rate as a multiple of --lr (the trained weights move slower)")
     parser.add_argument("--sigma", type=float, default=4.0, help="label sigma in SimCC bins or heatmap cells")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -189,13 +195,19 @@ def main(argv: list[str] | None = None) -> int:
     if Path(args.synth_val, "labels.npz").exists():
         synth_val = eval_set(data.load_synth_shard(args.synth_val)[:300], size)
     model = build_model(vars(args))
-    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    grown = {id(p) for m in model.modules() if isinstance(m, GrowBlock) for p in m.parameters()}
+    groups = [{"params": [p for p in model.parameters() if id(p) not in grown], "scale": 1.0},
+              {"params": [p for p in model.parameters() if id(p) in grown], "scale": args.grown_lr_scale}]
+    opt = torch.optim.AdamW([g for g in groups if g["params"]], lr=args.lr, weight_decay=args.weight_decay)
     step, elapsed, best = 0, 0.0, -1.0
     if args.init and not (out / "last.pt").exists():
         init = torch.load(args.init, weights_only=True)
         if isinstance(model, HeatmapNet) and model.stride == 4 and int(init["config"].get("stride") or 8) == 8:
             fresh = model.load_stride8(init["model"])  # starts as the upsampled stride-8 heatmaps
             emit({"event": "init", "from": args.init, "stride8_to_4": True, "new_parameters": fresh})
+        elif isinstance(model, HeatmapNet) and str(init["config"].get("grow") or "0,0,0") != args.grow:
+            fresh = model.load_grown(init["model"])  # starts as the checkpoint's network
+            emit({"event": "init", "from": args.init, "grown": args.grow, "new_parameters": len(fresh)})
         else:
             model.load_state_dict(init["model"])
             emit({"event": "init", "from": args.init})
@@ -224,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             warm = min(1.0, (step + 1) / 100)
             lr = args.lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress)))
             for g in opt.param_groups:
-                g["lr"] = lr
+                g["lr"] = lr * g["scale"]
             loss = batch_loss(model, images, keypoints, symmetric, sigma)
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -140,6 +140,58 @@ def test_roi_affine_rotation_agrees_with_opencv():
     np.testing.assert_allclose(m, ref, atol=1e-9)
 
 
+@pytest.mark.parametrize("zoom, degrees", [(1.3, 0.0), (0.9, 0.0), (1.1, 12.0), (1.0, -25.0)])
+def test_a_views_heatmap_resampled_onto_the_region_agrees_with_opencv(zoom, degrees):
+    """``resampled_onto`` against OpenCV's bilinear warp of the view's heatmap, written here in
+    cell coordinates: cell (j, i) of the region is input pixel ``s j + (s - 1) / 2`` (and the same
+    for i); the view's cell is found through the two regions' ``roi_affine``s."""
+    stride, input_hw = 4, (160, 128)
+    centre, size = np.array([210.0, 140.0]), np.array([128.0, 160.0]) * 1.7
+    base = detection.roi_affine(centre, size, input_hw)
+    view = detection.roi_affine(centre, size * zoom, input_hw, degrees)
+    affine = view @ np.vstack([detection.invert_affine(base), [0, 0, 1]])
+    rng = np.random.default_rng(3)
+    prob = np.stack([cv2.GaussianBlur(rng.random((40, 32)), (0, 0), 2.0) for _ in range(3)])  # smooth, like heatmaps
+    prob /= prob.sum(axis=(1, 2), keepdims=True)
+    got = detection.resampled_onto(prob, affine, stride)
+    to_input = np.array([[stride, 0, (stride - 1) / 2], [0, stride, (stride - 1) / 2], [0, 0, 1.0]])
+    cells = np.linalg.inv(to_input) @ np.vstack([affine, [0, 0, 1]]) @ to_input  # region cell -> view cell
+    for k in range(3):
+        ref = cv2.warpAffine(prob[k], cells[:2], (32, 40), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=0.0) / zoom**2
+        # OpenCV quantises the interpolation weights to 1/32: up to 1/64 of a step between two
+        # cells (at the view's edge, of the whole value against the zero outside)
+        np.testing.assert_allclose(got[k], ref, atol=prob[k].max() / 40)
+        inner = ref > 0
+        assert np.abs(got[k] - ref)[inner].mean() < 2e-3 * prob[k].max()
+    # a sharp peak of the view lands, decoded, on the region's input pixel it maps to
+    u_view = np.array([70.0, 61.0])
+    u_region = detection.invert_affine(affine) @ np.r_[u_view, 1.0]
+    j, i = np.meshgrid(np.arange(32), np.arange(40))
+    c = (stride - 1) / 2
+    peak = np.exp(-0.5 * (((stride * j + c - u_view[0]) / 6) ** 2 + ((stride * i + c - u_view[1]) / 6) ** 2))
+    decoded = detection.heatmap_peaks(detection.resampled_onto((peak / peak.sum())[None], affine, stride), stride)
+    np.testing.assert_allclose(decoded[0, :2], u_region, atol=0.5)
+
+
+def test_test_time_views_on_a_real_photo(detector, lsp):
+    """The identity view is the single pass; the photo views move the keypoints of a real person
+    a little (a few pixels, not to another place) and keep them near the truth."""
+    rgb, box, truth, _image = lsp[1]
+    centre, size = detection.roi_from_box(box, detector.aspect, 1.25)
+    single = detector.infer(rgb, centre, size)
+    np.testing.assert_array_equal(detector.infer(rgb, centre, size, views=((1.0, 0.0),)), single)
+    viewed = detector.infer(rgb, centre, size, views=detection.PHOTO_VIEWS)
+    assert len(detection.PHOTO_VIEWS) > 1
+    scale = max(box[2] - box[0], box[3] - box[1])
+    # truth in LSP order: right_ankle..left_ankle, wrists..shoulders: shoulders and hips by name
+    pairs = {"right_hip": 2, "left_hip": 3, "right_shoulder": 8, "left_shoulder": 9}
+    errors = [np.linalg.norm(viewed[KEYPOINT_NAMES.index(n), :2] - truth[j, :2]) / scale for n, j in pairs.items()]
+    assert np.median(errors) < 0.15, errors
+    moved = np.linalg.norm(viewed[LIMBS, :2] - single[LIMBS, :2], axis=1)
+    assert 0 < np.median(moved) < 0.05 * scale
+
+
 def test_roi_from_box_keeps_the_input_aspect():
     centre, size = detection.roi_from_box((10, 20, 110, 220), aspect=0.8, scale=1.25)
     np.testing.assert_allclose(centre, [60, 120])
@@ -253,8 +305,9 @@ def test_photo_filled_by_its_person_keeps_the_search_pass_and_a_small_person_is_
     rgb, box, _truth, _image = lsp[0]
     crop = np.ascontiguousarray(_person_crop(rgb, box))
     h, w = crop.shape[:2]
-    finds = [detector.infer(crop, c, s) for c, s in detection.search_windows(h, w, detector.aspect,
-                                                                               detector.search_scales)]
+    views = detection.PHOTO_VIEWS
+    finds = [detector.infer(crop, c, s, views=views) for c, s in detection.search_windows(h, w, detector.aspect,
+                                                                                            detector.search_scales)]
     kp = detector.detect(crop)
     assert any(np.array_equal(kp, f) for f in finds)
     x0, y0, x1, y1 = detection.box_from_keypoints(kp)
@@ -263,7 +316,7 @@ def test_photo_filled_by_its_person_keeps_the_search_pass_and_a_small_person_is_
     frame = cv2.resize(background, (1280, 720), interpolation=cv2.INTER_CUBIC)
     small = cv2.resize(crop, (int(w * 180 / h), 180), interpolation=cv2.INTER_AREA)
     frame[450:630, 900:900 + small.shape[1]] = small
-    np.testing.assert_array_equal(detector.detect(frame), detector.find_person(frame))
+    np.testing.assert_array_equal(detector.detect(frame), detector.find_person(frame, views=views))
 
 
 def test_tracker_redetects_after_the_person_is_lost(detector, lsp):

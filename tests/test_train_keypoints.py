@@ -103,3 +103,40 @@ def test_a_stride_4_network_starts_as_the_stride_8_network_it_was_loaded_from():
     np.testing.assert_allclose(b.numpy(), expected, atol=1e-4)
     with pytest.raises(ValueError, match="stride-8"):
         fine.load_stride8({k: v for k, v in coarse.state_dict().items() if not k.startswith("out.")})
+
+
+def test_a_grown_network_starts_as_the_network_it_was_grown_from_and_then_learns():
+    """``--grow``: GrowBlocks appended to the stages start as the identity, so a grown network
+    loaded with the smaller one's weights predicts what it did; one optimiser step moves the new
+    blocks off the identity; a state from a different network is refused."""
+    from train_keypoints import batch_loss
+
+    from videomocap.keypoint_model.network import GrowBlock, build_model
+
+    torch.manual_seed(2)
+    config = {"head": "heatmap", "height": 96, "width": 64, "widths": "24,48,96,192", "hidden": 32, "stride": 4}
+    small = build_model(config)
+    for module in small.modules():
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.uniform_(-0.5, 0.5)
+            module.running_var.uniform_(0.5, 2.0)
+    grown = build_model({**config, "grow": "1,3,2"})
+    blocks = [m for m in grown.modules() if isinstance(m, GrowBlock)]
+    assert len(blocks) == 6 and [len(grown.s8), len(grown.s16), len(grown.s32)] == [len(small.s8) + 1,
+                                                                                  len(small.s16) + 3,
+                                                                                  len(small.s32) + 2]
+    new = grown.load_grown(small.state_dict())
+    # every new weight and batch-norm statistic (a missing batch counter is not reported)
+    assert len(new) == sum(not k.endswith("num_batches_tracked") for b in blocks for k in b.state_dict())
+    images = torch.rand(2, 3, 96, 64) * 255
+    with torch.no_grad():
+        np.testing.assert_array_equal(grown.eval()(images).numpy(), small.eval()(images).numpy())
+    grown.train()
+    keypoints = torch.cat([torch.rand(2, 24, 2) * torch.tensor([64.0, 96.0]), torch.ones(2, 24, 1)], -1)
+    opt = torch.optim.SGD(grown.parameters(), lr=0.1)
+    loss = batch_loss(grown, images, keypoints, torch.zeros(2, dtype=torch.bool), (2.0, 2.0))
+    loss.backward()
+    opt.step()
+    assert float(blocks[0].body[-1][1].weight.abs().max()) > 0
+    with pytest.raises(ValueError, match="smaller version"):
+        grown.load_grown(build_model({**config, "widths": "24,48,96,128"}).state_dict())

@@ -35,6 +35,13 @@ MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "keypoints.onnx
 # (the selection set; the person fills about 0.8 of a crop) with attempt 10's model: PCK 61.8
 # with the passes, 62.6 without them for any threshold from 0.4 to 0.8 (attempt 8: 57.6 / 58.2)
 PHOTO_FILLS = 0.5
+# ``detect(rgb)`` without a region (photos): the answer's region is passed on again in these
+# views, ``(zoom, degrees)``, and the heatmaps averaged (test-time augmentation; video keeps one
+# pass for speed). Chosen on the LSP val crops (the selection set) with attempt 12's model: PCK
+# 63.5 with one view; zooms 1.0, 1.15: 64.3; 0.9, 1.0, 1.15, 1.3: 65.0; and these, with two
+# turned views: 65.5 (turns of 20 or 25 degrees: 65.5; more views: 65.3-65.5)
+PHOTO_VIEWS: tuple[tuple[float, float], ...] = ((0.9, 0.0), (1.0, 0.0), (1.15, 0.0), (1.3, 0.0), (1.1, 12.0),
+                                                 (1.1, -12.0))
 # a tracker that lost its person prefers the confident find nearest to where they were last
 # seen only within this many of their heights: farther away a find is no evidence of the same
 # person, and the most confident one is the better guess (on the real video, once the person
@@ -142,6 +149,28 @@ def decode_heatmaps(logits: np.ndarray, stride: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- the model
+
+
+def resampled_onto(prob: np.ndarray, affine: np.ndarray, stride: int) -> np.ndarray:
+    """Heatmap probabilities ``(K, h, w)`` of another view of a region (the same image through
+    another ``roi_affine``) resampled bilinearly onto the cells of the region itself:
+    ``affine (2, 3)`` maps the region's input pixels to the view's. The result is a probability
+    per cell of the region (the view's per-cell mass times the ratio of the cell areas), zero
+    where the view does not reach."""
+    k, h, w = prob.shape
+    centres_x = stride * np.arange(w) + (stride - 1) / 2  # cell centres, input pixels
+    centres_y = stride * np.arange(h) + (stride - 1) / 2
+    gx, gy = np.meshgrid(centres_x, centres_y)
+    u = (affine[0, 0] * gx + affine[0, 1] * gy + affine[0, 2] - (stride - 1) / 2) / stride  # in the view's cells
+    v = (affine[1, 0] * gx + affine[1, 1] * gy + affine[1, 2] - (stride - 1) / 2) / stride
+    outside = (u < -1) | (u > w) | (v < -1) | (v > h)
+    j0, i0 = np.floor(np.clip(u, -1, w)).astype(int), np.floor(np.clip(v, -1, h)).astype(int)
+    fu, fv = np.clip(u, -1, w) - j0, np.clip(v, -1, h) - i0
+    padded = np.pad(prob, ((0, 0), (1, 2), (1, 2)))  # zero outside the view
+    j0, i0 = j0 + 1, i0 + 1
+    out = (padded[:, i0, j0] * (1 - fu) * (1 - fv) + padded[:, i0, j0 + 1] * fu * (1 - fv)
+           + padded[:, i0 + 1, j0] * (1 - fu) * fv + padded[:, i0 + 1, j0 + 1] * fu * fv)
+    return np.where(outside, 0.0, out) * abs(np.linalg.det(affine[:, :2]))
 
 
 def read_sidecar(model_path: str | Path) -> dict:
@@ -265,30 +294,55 @@ class KeypointDetector:
         # (docs/monocular_capture.md)
         self.search_scales: tuple[float, ...] = (1.0, 0.5)
 
-    def infer(self, rgb: np.ndarray, centre: np.ndarray, size: np.ndarray) -> np.ndarray:
+    def infer(self, rgb: np.ndarray, centre: np.ndarray, size: np.ndarray,
+              views: tuple[tuple[float, float], ...] = ((1.0, 0.0),)) -> np.ndarray:
         """One pass on the region ``size = (w, h)`` around ``centre`` (pixels; aspect as the
-        input's): ``(24, 3)`` in image pixels + confidence."""
-        import cv2
-
+        input's): ``(24, 3)`` in image pixels + confidence. ``views`` (heatmap models): passes
+        on the region grown by ``zoom`` and turned by ``degrees`` (counter-clockwise) for each
+        ``(zoom, degrees)``, their heatmaps resampled onto this region's and averaged
+        (test-time augmentation, for photographs; video makes one pass)."""
         matrix = roi_affine(centre, size, self.input_hw)
-        crop = cv2.warpAffine(np.asarray(rgb), matrix, (self.input_hw[1], self.input_hw[0]), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
-        x = np.ascontiguousarray(crop.transpose(2, 0, 1)[None], dtype=np.float32)
-        outputs = self.session.run(None, {self.input_name: x})
         if self.method == "heatmap":
-            prob = self._heatmap_probabilities(outputs[0][0])
-            if self.flip_test:
-                (flipped,) = self.session.run(None, {self.input_name: np.ascontiguousarray(x[..., ::-1])})
-                # cell j of the mirror is cell w-1-j here (the input width is a multiple of the stride)
-                prob = 0.5 * (prob + self._heatmap_probabilities(flipped[0][FLIP_INDEX][..., ::-1]))
-            kp = heatmap_peaks(prob, self.stride)
-        elif self.flip_test:
-            kp = self._flip_averaged(x, outputs[0][0], outputs[1][0])
+            prob = np.zeros(0)
+            for zoom, degrees in views:
+                view = roi_affine(centre, np.asarray(size, float) * zoom, self.input_hw, degrees)
+                seen = self._heatmap_pass(rgb, view)
+                if (zoom, degrees) != (1.0, 0.0):
+                    seen = resampled_onto(seen, view @ np.vstack([invert_affine(matrix), [0, 0, 1]]), self.stride)
+                prob = seen if prob.size == 0 else prob + seen
+            kp = heatmap_peaks(prob / len(views), self.stride)
         else:
-            kp = decode_simcc(outputs[0][0], outputs[1][0], self.split)
+            if tuple(views) != ((1.0, 0.0),):
+                raise ValueError(f"{self.model_path}: test-time views need a heatmap model")
+            x = self._input(rgb, matrix)
+            outputs = self.session.run(None, {self.input_name: x})
+            if self.flip_test:
+                kp = self._flip_averaged(x, outputs[0][0], outputs[1][0])
+            else:
+                kp = decode_simcc(outputs[0][0], outputs[1][0], self.split)
         inverse = invert_affine(matrix)
         kp[:, :2] = kp[:, :2] @ inverse[:, :2].T + inverse[:, 2]
         return kp
+
+    def _input(self, rgb: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+        """The network input ``(1, 3, H, W) float32``: ``rgb`` warped by ``matrix``."""
+        import cv2
+
+        crop = cv2.warpAffine(np.asarray(rgb), matrix, (self.input_hw[1], self.input_hw[0]), flags=cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
+        return np.ascontiguousarray(crop.transpose(2, 0, 1)[None], dtype=np.float32)
+
+    def _heatmap_pass(self, rgb: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+        """The heatmap probabilities ``(24, h, w)`` of ``rgb`` warped by ``matrix`` (``roi_affine``),
+        flip-averaged with ``flip_test``."""
+        x = self._input(rgb, matrix)
+        (logits,) = self.session.run(None, {self.input_name: x})
+        prob = self._heatmap_probabilities(logits[0])
+        if self.flip_test:
+            (flipped,) = self.session.run(None, {self.input_name: np.ascontiguousarray(x[..., ::-1])})
+            # cell j of the mirror is cell w-1-j here (the input width is a multiple of the stride)
+            prob = 0.5 * (prob + self._heatmap_probabilities(flipped[0][FLIP_INDEX][..., ::-1]))
+        return prob
 
     @staticmethod
     def _heatmap_probabilities(logits: np.ndarray) -> np.ndarray:
@@ -318,7 +372,8 @@ class KeypointDetector:
 
     def find_person(self, rgb: np.ndarray, scales: tuple[float, ...] | None = None,
                     near: tuple[float, float, float, float] | None = None, min_score: float = 0.4,
-                    fills: float | None = None) -> np.ndarray:
+                    fills: float | None = None, views: tuple[tuple[float, float], ...] = ((1.0, 0.0),)
+                    ) -> np.ndarray:
         """Search the whole image: a pass over it (letterboxed) and over the windows of
         ``search_windows`` at ``scales`` (default ``search_scales``), keep the most confident,
         then twice a pass on the box of the last keypoints; the most confident of these
@@ -330,11 +385,12 @@ class KeypointDetector:
         find anywhere is the answer, as without ``near``. With ``fills``, a find whose
         keypoint box spans at least that fraction of the image's width or height is the
         answer as it is: it was seen at about the scale the network was trained at, and the
-        passes on its box only re-frame it (see ``PHOTO_FILLS``)."""
+        passes on its box only re-frame it (see ``PHOTO_FILLS``). ``views``: the answer's region is
+        passed on again with these test-time views (``infer``)."""
         h, w = rgb.shape[:2]
         candidates = search_windows(h, w, self.aspect, self.search_scales if scales is None else scales)
         finds = [self.infer(rgb, c, s) for c, s in candidates]
-        found = max(finds, key=person_score)
+        best = max(range(len(finds)), key=lambda n: person_score(finds[n]))
         nearby = False
         if near is not None:
             reach = NEAR_REACH * (near[3] - near[1])
@@ -342,26 +398,28 @@ class KeypointDetector:
             distances = [(box_distance(box, near), n) for n, box in enumerate(boxes) if box is not None]
             confident = [(d, n) for d, n in distances if d <= reach]
             if confident:
-                found, nearby = finds[min(confident)[1]], True
-        if fills is not None:
-            box = box_from_keypoints(found)
-            if box is not None and max((box[2] - box[0]) / w, (box[3] - box[1]) / h) >= fills:
-                return found
-        tried = [found]
-        for _ in range(2):
-            box = box_from_keypoints(tried[-1])
-            if box is None:
-                break
-            tried.append(self.infer(rgb, *roi_from_box(box, self.aspect, 1.25)))
-        if nearby and person_score(tried[-1]) >= min_score:
-            return tried[-1]  # the refined find near the person, not a more confident one elsewhere
-        return max(tried, key=person_score)
+                best, nearby = min(confident)[1], True
+        tried = [(finds[best], candidates[best])]
+        box = box_from_keypoints(tried[0][0])
+        if fills is None or box is None or max((box[2] - box[0]) / w, (box[3] - box[1]) / h) < fills:
+            for _ in range(2):
+                box = box_from_keypoints(tried[-1][0])
+                if box is None:
+                    break
+                region = roi_from_box(box, self.aspect, 1.25)
+                tried.append((self.infer(rgb, *region), region))
+        # else: the find fills the image; it was seen at about the scale the network was trained at
+        if nearby and person_score(tried[-1][0]) >= min_score:
+            answer = tried[-1]  # the refined find near the person, not a more confident one elsewhere
+        else:
+            answer = max(tried, key=lambda t: person_score(t[0]))
+        return answer[0] if tuple(views) == ((1.0, 0.0),) else self.infer(rgb, *answer[1], views=views)
 
     def detect(self, rgb: np.ndarray, roi: tuple[float, float, float, float] | None = None) -> np.ndarray:
         """Keypoints ``(24, 3)`` of the one person in ``rgb`` (see the class docstring)."""
         rgb = self._check(rgb)
         if roi is None:
-            return self.find_person(rgb, fills=PHOTO_FILLS)
+            return self.find_person(rgb, fills=PHOTO_FILLS, views=PHOTO_VIEWS)
         return self.infer(rgb, *roi_from_box(roi, self.aspect, 1.25))
 
     def track(self, rgb: np.ndarray) -> np.ndarray:

@@ -64,6 +64,23 @@ def shuffle_stages(widths: tuple[int, ...], repeats: tuple[int, ...]) -> list[nn
     return stages
 
 
+class GrowBlock(nn.Module):
+    """An inverted residual (MobileNetV2: 1x1 expand, 3x3 depthwise, 1x1 project) added to a
+    trained network to give it capacity: the projection's BatchNorm starts with a zero scale, so
+    the block starts as the identity and a grown network predicts exactly what the network it
+    was grown from did (Net2Net's function-preserving growth, Chen et al., ICLR 2016)."""
+
+    def __init__(self, channels: int, expand: int = 4) -> None:
+        super().__init__()
+        inner = channels * expand
+        self.body = nn.Sequential(_conv_bn(channels, inner, 1), _conv_bn(inner, inner, 3, groups=inner),
+                                  _conv_bn(inner, channels, 1, relu=False))
+        nn.init.zeros_(self.body[-1][1].weight)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.body(x)
+
+
 class KeypointNet(nn.Module):
     """ShuffleNetV2 + SimCC for ``n_keypoints`` at input ``(height, width)`` pixels."""
 
@@ -130,7 +147,8 @@ class HeatmapNet(nn.Module):
 
     def __init__(self, n_keypoints: int = 24, height: int = 160, width: int = 128,
                  widths: tuple[int, ...] = (24, 48, 96, 192), repeats: tuple[int, ...] = (4, 8, 4),
-                 hidden: int = 96, stride: int = 8, fine: int = 32) -> None:
+                 hidden: int = 96, stride: int = 8, fine: int = 32, grow: tuple[int, int, int] = (0, 0, 0)
+                 ) -> None:
         super().__init__()
         if stride not in (4, 8):
             raise ValueError(f"heatmap stride must be 4 or 8, got {stride}")
@@ -139,6 +157,11 @@ class HeatmapNet(nn.Module):
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
         self.stem = nn.Sequential(_conv_bn(3, widths[0], 3, 2), nn.MaxPool2d(3, 2, 1))
         self.s8, self.s16, self.s32 = shuffle_stages(widths, repeats)
+        self.grow = tuple(int(n) for n in grow)
+        if len(self.grow) != 3:
+            raise ValueError(f"grow needs a block count for each of strides 8, 16 and 32, got {grow}")
+        for stage, width, n in zip((self.s8, self.s16, self.s32), widths[1:], self.grow, strict=True):
+            stage.extend(GrowBlock(width) for _ in range(n))  # after the stage's ShuffleNet units
         self.lat32 = _conv_bn(widths[3], hidden, 1)
         self.lat16 = _conv_bn(widths[2], hidden, 1)
         self.lat8 = _conv_bn(widths[1], hidden, 1)
@@ -181,6 +204,26 @@ class HeatmapNet(nn.Module):
             raise ValueError(f"not a stride-8 HeatmapNet state: missing {missing}, unexpected {unexpected}")
         return list(missing)
 
+    def load_grown(self, state: dict) -> list[str]:
+        """Load the ``state_dict`` of the same network with fewer ``GrowBlock``s; the new blocks
+        keep their initialisation (the identity). Returns the names of the new parameters."""
+        own = self.state_dict()
+        misfits = sorted(k for k, v in state.items() if k in own and own[k].shape != v.shape)
+        if misfits:
+            raise ValueError(f"not a smaller version of this HeatmapNet: other shapes for {misfits[:5]}")
+        missing, unexpected = self.load_state_dict(state, strict=False)
+        new = [name for name in missing if isinstance(self._stage_module(name), GrowBlock)]
+        if unexpected or len(new) != len(missing):
+            raise ValueError(f"not a smaller version of this HeatmapNet: missing {sorted(set(missing) - set(new))}, "
+                             f"unexpected {unexpected}")
+        return new
+
+    def _stage_module(self, name: str) -> nn.Module | None:
+        parts = name.split(".")
+        if parts[0] not in ("s8", "s16", "s32") or len(parts) < 2:
+            return None
+        return getattr(self, parts[0])[int(parts[1])]
+
 
 def heatmap_targets(points: torch.Tensor, height: int, width: int, stride: int, sigma: float) -> torch.Tensor:
     """Gaussian targets ``(B, K, height/stride, width/stride)`` (each summing to 1) for input
@@ -204,10 +247,11 @@ def heatmap_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 def build_model(config: dict) -> nn.Module:
     """The network a training run's ``config`` (its arguments: ``widths``, ``head``, ``height``,
-    ``width``, ``hidden``, ``stride``) describes; the trainer and the exporter both build it here."""
+    ``width``, ``hidden``, ``stride``, ``grow``) describes; the trainer and the exporter both build it here."""
     widths = tuple(int(w) for w in str(config["widths"]).split(","))
     net = HeatmapNet if config.get("head", "simcc") == "heatmap" else KeypointNet
     if net is HeatmapNet:
         return net(height=int(config["height"]), width=int(config["width"]), widths=widths,
-                   hidden=int(config["hidden"]), stride=int(config.get("stride") or 8))
+                   hidden=int(config["hidden"]), stride=int(config.get("stride") or 8),
+                   grow=tuple(int(n) for n in str(config.get("grow") or "0,0,0").split(",")))
     return net(height=int(config["height"]), width=int(config["width"]), widths=widths, hidden=int(config["hidden"]))
