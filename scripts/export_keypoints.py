@@ -126,7 +126,10 @@ def main(argv: list[str] | None = None) -> int:
             "evals": training.get("evals", [])}, *earlier]
     sidecar = {
         "what": "videomocap 2D keypoint network: ShuffleNetV2 (0.5x widths, hand-written, no pretrained weights) "
-                f"+ {f'heatmap (stride {net.stride})' if heatmap else 'SimCC'} head; one person per crop",
+                + (f"with {' + '.join(f'{n} at stride {s}' for n, s in zip(net.grow, (8, 16, 32), strict=True) if n)}"
+                   " GrowBlocks (identity-initialised inverted residuals added to a trained network) "
+                   if heatmap and any(net.grow) else "")
+                + f"+ {f'heatmap (stride {net.stride})' if heatmap else 'SimCC'} head; one person per crop",
         "joint_names": list(KEYPOINT_NAMES),
         "input": {"name": "image", "shape": [1, 3, net.height, net.width], "height": net.height, "width": net.width,
                   "dtype": "float32", "layout": "NCHW RGB, 0..255 (not normalised: the model subtracts the mean "
