@@ -302,14 +302,15 @@ class KeypointDetector:
         ``(zoom, degrees)``, their heatmaps resampled onto this region's and averaged
         (test-time augmentation, for photographs; video makes one pass)."""
         matrix = roi_affine(centre, size, self.input_hw)
+        inverse = invert_affine(matrix)
         if self.method == "heatmap":
-            prob = np.zeros(0)
+            to_image = np.vstack([inverse, [0.0, 0.0, 1.0]])  # this region's input pixels -> image pixels
+            prob = 0.0
             for zoom, degrees in views:
                 view = roi_affine(centre, np.asarray(size, float) * zoom, self.input_hw, degrees)
                 seen = self._heatmap_pass(rgb, view)
-                if (zoom, degrees) != (1.0, 0.0):
-                    seen = resampled_onto(seen, view @ np.vstack([invert_affine(matrix), [0, 0, 1]]), self.stride)
-                prob = seen if prob.size == 0 else prob + seen
+                prob = prob + (seen if (zoom, degrees) == (1.0, 0.0) else resampled_onto(seen, view @ to_image,
+                                                                                          self.stride))
             kp = heatmap_peaks(prob / len(views), self.stride)
         else:
             if tuple(views) != ((1.0, 0.0),):
@@ -320,7 +321,6 @@ class KeypointDetector:
                 kp = self._flip_averaged(x, outputs[0][0], outputs[1][0])
             else:
                 kp = decode_simcc(outputs[0][0], outputs[1][0], self.split)
-        inverse = invert_affine(matrix)
         kp[:, :2] = kp[:, :2] @ inverse[:, :2].T + inverse[:, 2]
         return kp
 

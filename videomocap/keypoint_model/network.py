@@ -212,17 +212,13 @@ class HeatmapNet(nn.Module):
         if misfits:
             raise ValueError(f"not a smaller version of this HeatmapNet: other shapes for {misfits[:5]}")
         missing, unexpected = self.load_state_dict(state, strict=False)
-        new = [name for name in missing if isinstance(self._stage_module(name), GrowBlock)]
+        grown = {f"{prefix}.{key}" for prefix, module in self.named_modules() if isinstance(module, GrowBlock)
+                 for key in module.state_dict()}
+        new = [name for name in missing if name in grown]
         if unexpected or len(new) != len(missing):
             raise ValueError(f"not a smaller version of this HeatmapNet: missing {sorted(set(missing) - set(new))}, "
                              f"unexpected {unexpected}")
         return new
-
-    def _stage_module(self, name: str) -> nn.Module | None:
-        parts = name.split(".")
-        if parts[0] not in ("s8", "s16", "s32") or len(parts) < 2:
-            return None
-        return getattr(self, parts[0])[int(parts[1])]
 
 
 def heatmap_targets(points: torch.Tensor, height: int, width: int, stride: int, sigma: float) -> torch.Tensor:
