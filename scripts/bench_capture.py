@@ -324,8 +324,14 @@ def real_video(tmp: Path) -> dict:
 
     video = data_root() / "real" / "video" / "sports2d_demo" / "demo_1280x720_h264.mp4"
     try:
-        summary = capture(video, tmp / "real.amc", joints=tmp / "real.json", keypoints=tmp / "real_keypoints.json",
-                          overlay=tmp / "real.mp4", progress=False)
+        summary = capture(
+            video,
+            tmp / "real.amc",
+            joints=tmp / "real.json",
+            keypoints=tmp / "real_keypoints.json",
+            overlay=tmp / "real.mp4",
+            progress=False,
+        )
     except SourceError as error:
         return {"skipped": str(error)}
     boxes = REPO / "scripts" / "data" / "sports2d_demo_persons.json"
@@ -366,13 +372,21 @@ def tracked_on_person(keypoints_json: Path, boxes_json: Path, min_confidence: fl
         good = kp[kp[:, 2] >= min_confidence, :2] if kp is not None else np.zeros((0, 2))
         x, y = np.median(good, axis=0) if len(good) else (np.nan, np.nan)
         names = {i: name for name, i in who.get(index, {}).items()}
-        hits = [i for i, (x0, y0, x1, y1) in enumerate(boxes)
-                if abs(x - (x0 + x1) / 2) <= 0.6 * (x1 - x0) and abs(y - (y0 + y1) / 2) <= 0.6 * (y1 - y0)]
+        hits = [
+            i
+            for i, (x0, y0, x1, y1) in enumerate(boxes)
+            if abs(x - (x0 + x1) / 2) <= 0.6 * (x1 - x0) and abs(y - (y0 + y1) / 2) <= 0.6 * (y1 - y0)
+        ]
         if not hits:
             off.append(int(index))
         followed[index] = names.get(hits[0], f"box {hits[0]}") if hits else "off"
-    return {"frames_checked": len(labelled), "on_a_person": len(labelled) - len(off), "frames_off": off,
-            "followed": followed, "boxes": str(boxes_json.relative_to(REPO))}
+    return {
+        "frames_checked": len(labelled),
+        "on_a_person": len(labelled) - len(off),
+        "frames_off": off,
+        "followed": followed,
+        "boxes": str(boxes_json.relative_to(REPO)),
+    }
 
 
 RENDERS = Path("build/bench_capture/renders")
@@ -492,6 +506,7 @@ def main(argv=None) -> int:
         "--detector-only", action="store_true", help="with --detector: only the rendered clips through the model"
     )
     parser.add_argument("--real", action="store_true", help="also the real video (needs the keypoint model)")
+    parser.add_argument("--no-lift", action="store_true", help="offline fits without the lifting network")
     parser.add_argument("--live-only", action="store_true", help="live runs only (latency), no offline")
     parser.add_argument(
         "--set", action="append", default=[], metavar="NAME=VALUE", help="offline FitSettings override (repeatable)"
@@ -500,6 +515,7 @@ def main(argv=None) -> int:
         "--live-set", action="append", default=[], metavar="NAME=VALUE", help="live FitSettings override (repeatable)"
     )
     args = parser.parse_args(argv)
+    lift = not args.no_lift
     if args.detector_only and not args.detector:
         parser.error("--detector-only needs --detector")
     clips = args.clips.split(",") if args.clips else list(SPLITS[args.split])
@@ -511,6 +527,7 @@ def main(argv=None) -> int:
         "frames": args.frames,
         "seed": args.seed,
         "settings_changed": {"offline": args.set, "live": args.live_set},
+        "lifting": lift,
         "keypoints": "the keypoint model on the rendered clips"
         if args.detector_only
         else "synthetic ground truth + corrupt() noise (rgb_detector rows: the keypoint model on the renders)",
@@ -533,24 +550,28 @@ def main(argv=None) -> int:
                 if not prior and args.no_baseline:
                     continue
                 if not args.live_only:
-                    entry[f"offline_{label}"], _ = run_offline(case, keypoints, prior, settings=offline_settings)
+                    entry[f"offline_{label}"], _ = run_offline(
+                        case, keypoints, prior, settings=offline_settings, lift=lift
+                    )
                 if not args.quick:
                     entry[f"live_{label}"] = run_live(case, keypoints, prior, live_settings)
             if args.clean:
                 clean = np.concatenate([case["pixels"], np.ones(case["pixels"].shape[:2] + (1,))], -1)
-                entry["offline_prior_clean"], _ = run_offline(case, clean, True, settings=offline_settings)
+                entry["offline_prior_clean"], _ = run_offline(case, clean, True, settings=offline_settings, lift=lift)
         if args.detector:
             rendered = rendered_case(clip, seed, args.frames)
             detected = detected_keypoints(rendered["video"])
             keypoint_errors[clip] = round(keypoint_error(detected, rendered["pixels"]), 4)
-            entry["rgb_detector_offline_prior"], _ = run_offline(rendered, detected, True, settings=offline_settings)
+            entry["rgb_detector_offline_prior"], _ = run_offline(
+                rendered, detected, True, settings=offline_settings, lift=lift
+            )
             if not args.no_baseline:
                 entry["rgb_detector_offline_no_prior"], _ = run_offline(
-                    rendered, detected, False, settings=offline_settings
+                    rendered, detected, False, settings=offline_settings, lift=lift
                 )
             if not args.detector_only:
                 entry["rgb_truth_corrupt_offline_prior"], _ = run_offline(
-                    rendered, corrupt(rendered["pixels"], rendered["rng"]), True, settings=offline_settings
+                    rendered, corrupt(rendered["pixels"], rendered["rng"]), True, settings=offline_settings, lift=lift
                 )
             if not args.quick:
                 entry["rgb_detector_live_prior"] = run_live(rendered, detected, True, live_settings)
@@ -562,8 +583,10 @@ def main(argv=None) -> int:
         print(clip, json.dumps(report["per_clip"][clip]), file=sys.stderr, flush=True)
     report["mean"] = {k: mean_over(v) for k, v in rows.items()}
     if keypoint_errors:
-        report["keypoint_error_2d_of_height"] = {"per_clip": keypoint_errors,
-                                                 "mean": round(float(np.mean(list(keypoint_errors.values()))), 4)}
+        report["keypoint_error_2d_of_height"] = {
+            "per_clip": keypoint_errors,
+            "mean": round(float(np.mean(list(keypoint_errors.values()))), 4),
+        }
     report["worst_clip_pa_mpjpe_mm"] = {k: round(max(r["pa_mpjpe_mm"] for r in v), 3) for k, v in rows.items()}
     report["clips_over_60mm"] = {k: sum(r["pa_mpjpe_mm"] > 60 for r in v) for k, v in rows.items()}
     import tempfile

@@ -144,6 +144,35 @@ def test_left_right_swaps_are_undone_and_missing_points_tolerated(setup):
     )
 
 
+def test_lifted_landmarks_settle_the_depth_that_noisy_keypoints_leave_open(setup):
+    """With 2D noise of 3 % of the height, the fit's depth is ambiguous; the lifting term
+    (``fit(lifted=...)``: here the true pelvis-relative landmarks) brings the 3D pose closer, and
+    lifted landmarks of a different pose pull it away (the term acts, in both directions)."""
+    skeleton, dofs, body = setup
+    truth = place(skeleton, dofs[:20])
+    pixels = project(body.landmarks(truth))
+    rng = np.random.default_rng(4)
+    height = np.array([person_height_px(np.c_[p, np.ones(len(p))], 0.0) for p in pixels])[:, None, None]
+    noisy = np.concatenate([pixels + rng.normal(0, 0.03, pixels.shape) * height, np.ones(pixels.shape[:2] + (1,))], -1)
+    camera = body.landmarks(truth) @ CAMERA_FROM_WORLD.T
+    pelvis = KEYPOINT_NAMES.index("pelvis")
+    lifted = camera - camera[:, pelvis : pelvis + 1]
+    prior = load_default().bind(skeleton)
+
+    def error(lifts) -> float:
+        fitter = MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior)
+        fitted = np.array([fitter.fit(noisy[t], lifted=None if lifts is None else lifts[t]).dofs for t in range(20)])
+        return float(np.mean([metric_error(skeleton, fitted[t], truth[t]) for t in range(20)]))
+
+    plain, with_truth = error(None), error(lifted)
+    assert with_truth < 0.75 * plain and with_truth < 0.04, (plain, with_truth)
+    other = body.landmarks(place(skeleton, dofs[40:60], heading=1.8)) @ CAMERA_FROM_WORLD.T
+    assert error(other - other[:, pelvis : pelvis + 1]) > plain + 0.01
+    nan_rows = lifted.copy()
+    nan_rows[:, :] = np.nan  # NaN rows are ignored: the plain fit
+    assert abs(error(nan_rows) - plain) < 1e-9
+
+
 def test_too_few_keypoints_is_a_failure_and_the_next_frames_recover(setup):
     skeleton, dofs, body = setup
     truth = place(skeleton, dofs[:10])

@@ -255,9 +255,12 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
             live: bool = False, height_m: float = 1.70, fov_deg: float | None = None,
             intrinsics: str | Path | None = None, keypoints_in: str | Path | None = None, detector=None,
             max_frames: int | None = None, progress: bool = True, depth_model: bool = True,
-            person: tuple[float, float, float, float] | None = None, **source_options) -> CaptureSummary:
+            person: tuple[float, float, float, float] | None = None, lift: bool = True,
+            **source_options) -> CaptureSummary:
     """Capture ``spec`` into ``output_amc`` (ASF at ``asf`` or beside it); see the module docstring.
 
+    ``lift``: colour inputs offline add the lifting network's 3D landmarks to the fit
+    (``fitting.lifting``, when ``models/lifter.onnx`` is shipped; live capture does not use it).
     ``depth_model``: depth inputs use the learned depth joint detector when it is shipped
     (False: the surface fit alone). ``person``: a box ``(x0, y0, x1, y1)`` in the first frame
     around the person to capture (colour inputs; default: the most confident person). Raises
@@ -292,7 +295,7 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
         return run(spec, output_amc, asf_path, joints=joints, keypoints_out=keypoints, overlay=overlay,
                    use_prior=use_prior, height_m=height_m, fov_deg=fov_deg, intrinsics=intrinsics, given=given,
                    detector=detector, max_frames=max_frames, progress=progress, source_options=source_options,
-                   person=person)
+                   person=person, **({} if live else {"lift": lift}))
 
 
 def _bar(total, progress: bool, desc: str):
@@ -311,7 +314,7 @@ def _keypoints_of(frame, given, detector) -> np.ndarray:
 
 def _capture_offline(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_out, overlay, use_prior, height_m,
                      fov_deg, intrinsics, given, detector, max_frames, progress, source_options,
-                     person=None) -> CaptureSummary:
+                     person=None, lift: bool = True) -> CaptureSummary:
     from videomocap.fitting.monocular import fit_clip
     from videomocap.skeleton import Motion, save_amc, save_asf
 
@@ -344,7 +347,7 @@ def _capture_offline(spec, output_amc: Path, asf_path: Path, *, joints, keypoint
     cam = resolve_intrinsics(size, intrinsics=intrinsics, fov_deg=fov_deg, source_intrinsics=source_intrinsics)
     bar = _bar(2 * len(kp), progress, "fit")  # the fit, then the refinement with the feet anchored
     try:
-        fit = fit_clip(kp, cam, fps, height_m=height_m, use_prior=use_prior, progress=bar.update)
+        fit = fit_clip(kp, cam, fps, height_m=height_m, use_prior=use_prior, progress=bar.update, lift=lift)
     finally:
         bar.close()
     motion = Motion(fit.skeleton, fit.dofs, fps)

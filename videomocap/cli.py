@@ -569,6 +569,8 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
                    "'videomocap synth' annotations.json) instead of the keypoint model")
     p.add_argument("--overlay", metavar="OUT.mp4", help="the input with keypoints and the fitted skeleton")
     p.add_argument("--no-prior", action="store_true", help="switch the CMU motion prior off (for comparison)")
+    p.add_argument("--no-lift", action="store_true",
+                   help="colour inputs offline: fit without the 2D-to-3D lifting network (for comparison)")
     p.add_argument("--no-depth-model", action="store_true",
                    help="depth inputs: fit the body surface alone, without the learned depth joint detector")
     p.add_argument("--live", action="store_true", help="causal real-time mode (fixed small lag)")
@@ -606,6 +608,8 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
             options["max_frames"] = args.max_frames
         if args.no_depth_model:
             options["depth_model"] = False
+        if args.no_lift:
+            options["lift"] = False
         if args.person is not None:
             from videomocap.capture import is_depth_input
 

@@ -93,7 +93,12 @@ class FitSettings:
     radians, a weak pull of the joint angles to the rest pose; ``contact_speed`` m/s below which
     a low foot point of the smoothed clip counts as standing (offline contacts and foot lock);
     ``foot_lock_sigma`` frames, a Gaussian smoothing of the foot lock's shifts (0: none);
-    ``lost_error`` median robust error (in ``pixel_std``) that counts as lost.
+    ``lost_error`` median robust error (in ``pixel_std``) that counts as lost; ``lift_std``
+    metres, the weight of the lifting network's pelvis-relative landmarks (``fit(lifted=...)``),
+    ``lift_robust`` the Cauchy scale of that term in ``lift_std`` units (chosen on val with the
+    detector's keypoints and session 10's first lifter: lift_std 0.08 / 0.04 / 0.02 m gave
+    PA-MPJPE 83.2 / 81.6 / 81.3 mm, 98.5 without the term; 0.04 keeps more weight on the
+    keypoints, which matters when they are good).
     """
 
     pixel_std: float = 0.012
@@ -120,6 +125,8 @@ class FitSettings:
     flip_one_at_a_time: bool = False
     repair_swaps: bool = True
     lost_error: float = 4.0
+    lift_std: float = 0.04
+    lift_robust: float = 3.0
 
 
 # Live capture: fewer iterations, a restart every 10th frame and one limb's flip every 5th (never
@@ -285,6 +292,7 @@ class MonocularFitter:
         ]
         self.floor: tuple[np.ndarray, float] | None = None
         self.contacts: dict[int, np.ndarray] = {}  # keypoint -> anchor (3,), camera-aligned world
+        self._lifted: np.ndarray | None = None  # this frame's lifted landmarks, camera-aligned world
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -316,10 +324,23 @@ class MonocularFitter:
         return out
 
     # ------------------------------------------------------------------ one frame
-    def fit(self, keypoints: np.ndarray, contacts: dict[int, np.ndarray] | None = None) -> FrameFit:
+    def fit(
+        self, keypoints: np.ndarray, contacts: dict[int, np.ndarray] | None = None, lifted: np.ndarray | None = None
+    ) -> FrameFit:
         """Fit one frame: ``keypoints`` ``(K, 3)`` pixels + confidence (NaN or 0 = missing).
         ``contacts``: keypoint index -> anchor ``(3,)`` (camera-aligned world metres) held this
-        frame (None: the fitter's own causal contact tracking)."""
+        frame (None: the fitter's own causal contact tracking). ``lifted``: ``(K, 3)`` the
+        landmarks relative to the pelvis in the camera frame (metres, scaled to this body), from
+        ``lifting.Lifter``, or None (NaN rows are ignored): a term pulling the body towards them."""
+        self._lifted = None
+        if lifted is not None and np.isfinite(lifted).any():
+            self._lifted = np.asarray(lifted, dtype=np.float64) @ CAMERA_FROM_WORLD  # camera -> world axes
+        try:
+            return self._fit(keypoints, contacts)
+        finally:
+            self._lifted = None
+
+    def _fit(self, keypoints: np.ndarray, contacts: dict[int, np.ndarray] | None) -> FrameFit:
         s = self.settings
         kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
         kp[:, 2] = np.where(kp[:, 2] >= s.min_confidence, np.clip(kp[:, 2], 0.0, 1.0), 0.0)
@@ -731,6 +752,17 @@ class MonocularFitter:
             rows.append(axis[[0, 2]] / (length * s.upright_std))
             if jacobian:
                 jrows.append((jac[top] - jac[bottom])[[0, 2]] / (length * s.upright_std))
+        if self._lifted is not None:  # the lifting network's pelvis-relative landmarks
+            pelvis = _NAME["pelvis"]
+            use = np.flatnonzero(np.isfinite(self._lifted).all(axis=1))
+            use = use[use != pelvis]
+            d = (world[use] - world[pelvis]) - self._lifted[use]
+            dn = np.linalg.norm(d, axis=1) / s.lift_std
+            wl = 1.0 / np.sqrt(1.0 + (dn / s.lift_robust) ** 2)
+            rows.append((d * (wl / s.lift_std)[:, None]).ravel())
+            if jacobian:
+                jl = (jac[use] - jac[pelvis][None]) * (wl / s.lift_std)[:, None, None]
+                jrows.append(jl.reshape(-1, self.n_params))
         # a weak pull of the joint angles towards the rest pose keeps unobserved angles finite
         rows.append(x[self._joint_params] / s.rest_std)
         if jacobian:
@@ -816,12 +848,19 @@ class ClipFit:
 
 
 def run_fitter(
-    fitter: MonocularFitter, keypoints: np.ndarray, anchors: list[dict] | None = None, progress=None
+    fitter: MonocularFitter,
+    keypoints: np.ndarray,
+    anchors: list[dict] | None = None,
+    progress=None,
+    lifted: np.ndarray | None = None,
 ) -> list[FrameFit]:
-    """``fitter.fit`` over ``keypoints`` ``(T, K, 3)``; ``anchors`` per frame (or causal contacts)."""
+    """``fitter.fit`` over ``keypoints`` ``(T, K, 3)``; ``anchors`` per frame (or causal contacts);
+    ``lifted`` ``(T, K, 3)`` the lifting network's landmarks (``fit(lifted=)``) or None."""
     results = []
     for t in range(len(keypoints)):
-        results.append(fitter.fit(keypoints[t], None if anchors is None else anchors[t]))
+        results.append(
+            fitter.fit(keypoints[t], None if anchors is None else anchors[t], None if lifted is None else lifted[t])
+        )
         if progress is not None:
             progress(1)
     return results
@@ -852,6 +891,8 @@ def fit_clip(
     smooth: bool = True,
     settings: FitSettings | None = None,
     progress=None,
+    lift: bool = True,
+    lifter=None,
 ) -> ClipFit:
     """Offline fit of a whole clip of keypoints ``(T, K, 3)`` (pixels + confidence).
 
@@ -866,7 +907,9 @@ def fit_clip(
        (``contacts.foot_lock_offsets``: the smoothing lets them drift again).
 
     ``prior``: a ``MotionPrior`` (default: the shipped one when ``use_prior``). ``progress``:
-    called with a frame count as frames are fitted (three passes at most).
+    called with a frame count as frames are fitted (three passes at most). ``lift``: the
+    lifting network's landmarks as a term of every frame's fit (``lifter``, default the shipped
+    ``models/lifter.onnx`` when it exists; ``lifted_landmarks``).
     """
     from videomocap.fitting import bones
     from videomocap.fitting import contacts as contact_model
@@ -884,12 +927,14 @@ def fit_clip(
         return MonocularFitter(Body.from_skeleton(skel), intrinsics, fps, bound, settings)
 
     fitter = fitter_for(skeleton)
-    results = run_fitter(fitter, keypoints, progress=progress)
+    lifted = lifted_landmarks(fitter, keypoints, intrinsics, lifter) if lift else None
+    results = run_fitter(fitter, keypoints, progress=progress, lifted=lifted)
     if estimate_bones:
         depth = np.array([r.landmarks[_NAME["pelvis"], 2] if r.fitted else np.nan for r in results])
         skeleton = bones.estimate_lengths(skeleton, keypoints, depth, intrinsics[0], height_m)
         fitter = fitter_for(skeleton)
-        results = run_fitter(fitter, keypoints, progress=progress)
+        lifted = lifted_landmarks(fitter, keypoints, intrinsics, lifter) if lift else None
+        results = run_fitter(fitter, keypoints, progress=progress, lifted=lifted)
 
     def smoothed(results: list[FrameFit]) -> np.ndarray:
         """The clip's dofs ``(T, D)``: the prior's denoiser over it, or gaps filled without it."""
@@ -927,6 +972,23 @@ def fit_clip(
     fitted = np.array([r.fitted for r in results])
     world, level = contact_model.level_dofs(skeleton, camera_dofs, floor)
     return ClipFit(skeleton, world, camera_dofs, fitted, np.array([r.reinitialised for r in results]), floor, level)
+
+
+def lifted_landmarks(fitter: MonocularFitter, keypoints: np.ndarray, intrinsics, lifter=None) -> np.ndarray | None:
+    """The lifting network's pelvis-relative camera-frame landmarks ``(T, K, 3)`` for the clip,
+    scaled to ``fitter``'s body (the median torso length over the clip matched to the body's),
+    NaN where a frame could not be lifted; None when no lifting model is shipped."""
+    from videomocap.fitting import lifting
+
+    if lifter is None:
+        if not lifting.MODEL_PATH.exists():
+            return None
+        lifter = lifting.Lifter()
+    points, ok = lifter.lift(keypoints, intrinsics)
+    if not ok.any():
+        return None
+    torso = np.linalg.norm(points[ok][:, list(TORSO[:2])].mean(1) - points[ok][:, list(TORSO[2:])].mean(1), axis=1)
+    return points * (fitter._torso_m / max(float(np.median(torso)), 1e-3))
 
 
 def _lock_feet(fitter: MonocularFitter, camera_dofs: np.ndarray, floor, fps: float) -> np.ndarray:

@@ -67,9 +67,10 @@ def clip_camera(rng: np.random.Generator, body: Body, motion: Motion, frames: np
 def synthesize_clip(asf: str | Path, amc: str | Path, out_dir: str | Path, *, modalities: tuple[str, ...] = ("rgb",),
                     every: int = 1, seed: int = 0, video: bool = False, width: int = 640, height: int = 480,
                     fps: float | None = None, max_frames: int | None = None, renderer: Renderer | None = None,
-                    occluder: bool = False) -> Path:
+                    occluder: bool = False, start: int = 0) -> Path:
     """Render the clip ``amc`` of skeleton ``asf`` (every ``every``-th frame) into ``out_dir``
-    and return the path of its ``annotations.json``. One random body (shape, outfit, light) and
+    and return the path of its ``annotations.json``, from frame ``start`` on (at most ``max_frames``
+    frames). One random body (shape, outfit, light) and
     one static camera per clip, drawn from ``seed``: a webcam for colour, a Kinect (320 x 240
     depth, the same pose for colour) when depth is asked for; colour then keeps the depth
     camera's 4:3 field of view at ``width`` (its height is ``width * 3 / 4``). ``occluder``: the
@@ -84,7 +85,7 @@ def synthesize_clip(asf: str | Path, amc: str | Path, out_dir: str | Path, *, mo
     rng = np.random.default_rng(seed)
     skeleton = load_asf(asf)
     motion = load_amc(amc, skeleton, fps=fps).grounded()
-    frames = np.arange(0, motion.n_frames, max(1, int(every)))
+    frames = np.arange(max(0, int(start)), motion.n_frames, max(1, int(every)))
     if max_frames is not None:
         frames = frames[:max_frames]
     shape = Shape.random(rng)

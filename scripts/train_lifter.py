@@ -1,0 +1,470 @@
+"""Train the 2D -> 3D lifting network (``videomocap.fitting.lifting``) and export it to ONNX.
+
+Training data, CMU train split only (never the bench's val clips or the test subjects):
+
+- ``--renders`` (``scripts/render_lift_data.py``): segments rendered on random bodies and
+  webcams and run through the shipped keypoint model: the detector's real errors;
+- CMU poses (every train clip at 30 fps, ``--bodies`` random bodies per clip, a random webcam
+  per 120-frame chunk, cached in ``--mocap-cache``) projected, with the keypoint model's errors
+  transplanted from a random render window (its offsets from the truth in units of the person's
+  height, and its confidences), or, for a share ``--gaussian``, Gaussian noise correlated in
+  time.
+
+Windows of 27 frames, the centre frame's pelvis-relative camera-frame landmarks as the target,
+mirrored half the time; loss: the mean per-landmark distance. The network trains in its strided
+form (VideoPose3D's trick: the same weights, one output per window) and is exported in its
+dilated form (any length). Selection: the PA-MPJPE of the 24 landmarks on the renders of the
+bench's val clips through the keypoint model (``build/bench_capture/renders``, made by
+``scripts/bench_capture.py --split val --detector``).
+
+    .venv/bin/python scripts/train_lifter.py --renders build/lift/data --minutes 20 -o build/lift/run1
+    .venv/bin/python scripts/train_lifter.py --export build/lift/run1/best.pt   (-> models/lifter.onnx + .json)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+REPO = Path(__file__).resolve().parents[1]
+RF = 27
+
+
+def build_model(channels: int, dropout: float, n_in: int, n_out: int):
+    from torch import nn
+
+    class TemporalLifter(nn.Module):
+        """Dilated temporal convolutions (receptive field 27: dilations 1, 3, 9); ``strided``:
+        the training form, kernels 3 with stride 3 on exactly 27 frames (identical weights)."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.expand = nn.Conv1d(n_in, channels, 3, bias=False)
+            self.expand_bn = nn.BatchNorm1d(channels, momentum=0.1)
+            self.convs = nn.ModuleList([nn.Conv1d(channels, channels, 3, bias=False) for _ in range(2)])
+            self.bns = nn.ModuleList([nn.BatchNorm1d(channels, momentum=0.1) for _ in range(2)])
+            self.points = nn.ModuleList([nn.Conv1d(channels, channels, 1, bias=False) for _ in range(2)])
+            self.point_bns = nn.ModuleList([nn.BatchNorm1d(channels, momentum=0.1) for _ in range(2)])
+            self.shrink = nn.Conv1d(channels, n_out, 1)
+            self.drop = nn.Dropout(dropout)
+            self.strided = True
+
+        def _conv(self, conv, x, dilation):
+            if self.strided:
+                return nn.functional.conv1d(x, conv.weight, None, stride=3)
+            return nn.functional.conv1d(x, conv.weight, None, dilation=dilation)
+
+        def forward(self, x):
+            relu = nn.functional.relu
+            x = self.drop(relu(self.expand_bn(self._conv(self.expand, x, 1))))
+            for i, dilation in enumerate((3, 9)):
+                residual = x[:, :, 1::3] if self.strided else x[:, :, dilation:-dilation]
+                x = self.drop(relu(self.bns[i](self._conv(self.convs[i], x, dilation))))
+                x = self.drop(relu(self.point_bns[i](self.points[i](x))))
+                x = residual + x
+            return self.shrink(x)
+
+    return TemporalLifter()
+
+
+# ------------------------------------------------------------------ data
+
+
+def height_px(pixels: np.ndarray) -> np.ndarray:
+    """Per frame, the person's size in pixels: vertical extent, or half the horizontal one."""
+    y, x = pixels[..., 1], pixels[..., 0]
+    return np.maximum(20.0, np.maximum(y.max(-1) - y.min(-1), 0.5 * (x.max(-1) - x.min(-1))))
+
+
+def load_renders(folder: Path) -> list[dict]:
+    out = []
+    for path in sorted(folder.glob("seg_*.npz")):
+        with np.load(path) as d:
+            if len(d["pixels"]) < 8:
+                continue
+            out.append({k: d[k] for k in ("detected", "pixels", "landmarks", "intrinsics")})
+    return out
+
+
+def mocap_chunks(cache: Path, bodies: int, seed: int) -> list[dict]:
+    """Every train clip at 30 fps (less the bench's clips) on ``bodies`` random bodies, a random
+    webcam per 120-frame chunk: projected landmarks and camera-frame landmarks."""
+    if cache.exists():
+        with np.load(cache) as d:
+            bounds, pixels, landmarks, intrinsics = d["bounds"], d["pixels"], d["landmarks"], d["intrinsics"]
+        return [
+            {"pixels": pixels[a:b], "landmarks": landmarks[a:b], "intrinsics": intrinsics[i]}
+            for i, (a, b) in enumerate(bounds)
+        ]
+    from render_lift_data import train_clips
+    from tqdm import tqdm
+
+    from videomocap.body import Body, Shape
+    from videomocap.skeleton import load_amc, load_asf
+    from videomocap.synth.clip import clip_camera
+
+    rng = np.random.default_rng(seed)
+    chunks = []
+    skeletons: dict[str, object] = {}
+    for asf, amc, _, fps in tqdm(train_clips(), desc="mocap clips"):
+        skeleton = skeletons.setdefault(asf, load_asf(asf))
+        motion = load_amc(amc, skeleton).grounded()
+        every = max(1, round(fps / 30))
+        for _ in range(bodies):
+            body = Body.from_skeleton(skeleton, Shape.random(rng))
+            phase = int(rng.integers(every))
+            frames = np.arange(phase, motion.n_frames, every)
+            for a in range(0, len(frames), 120):
+                part = frames[a : a + 120]
+                if len(part) < 16:
+                    continue
+                camera = clip_camera(rng, body, motion, part, "webcam", 640, 480)
+                landmarks = camera.to_camera(body.landmarks(motion.dofs[part]))
+                chunks.append({
+                    "pixels": camera.project(landmarks).astype(np.float32),
+                    "landmarks": landmarks.astype(np.float32),
+                    "intrinsics": np.array([camera.fx, camera.fy, camera.cx, camera.cy]),
+                })
+    lengths = np.array([len(c["pixels"]) for c in chunks])
+    ends = np.cumsum(lengths)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(cache, pixels=np.concatenate([c["pixels"] for c in chunks]),
+             landmarks=np.concatenate([c["landmarks"] for c in chunks]),
+             intrinsics=np.array([c["intrinsics"] for c in chunks]), bounds=np.stack([ends - lengths, ends], 1))
+    return chunks
+
+
+def val_cases() -> list[dict]:
+    """The bench's val clips, rendered, through the shipped keypoint model (cached by the bench)."""
+    from bench_capture import SPLITS
+
+    from videomocap.body import KEYPOINT_NAMES
+    from videomocap.detection import MODEL_PATH
+    from videomocap.prior.model import sha256
+
+    tag = sha256(MODEL_PATH)[:16]
+    out = []
+    for folder in sorted(Path(REPO / "build/bench_capture/renders").glob("*_f120")):
+        clip = "_".join(folder.name.split("_")[:2])
+        if clip not in SPLITS["val"]:
+            continue
+        cached = sorted(folder.glob(f"keypoints_{tag}_*.npy"))
+        if not cached:
+            continue
+        document = json.loads((folder / "annotations.json").read_text())
+        by_image = {a["image_id"]: a for a in document["annotations"]}
+        images = [im for im in document["images"] if im.get("modality", "rgb") == "rgb"]
+        c = images[0]["camera"]
+        out.append({
+            "clip": clip,
+            "detected": np.load(cached[-1]),
+            "landmarks": np.array([[by_image[im["id"]]["keypoints_3d_camera"][n] for n in KEYPOINT_NAMES]
+                                   for im in images]),
+            "intrinsics": np.array([c["fx"], c["fy"], c["cx"], c["cy"]]),
+        })
+    return out
+
+
+def window_index(lengths: list[int], t: np.ndarray) -> np.ndarray:
+    """``(B, 27)`` frame indices of centred windows at ``t`` within a sequence of ``lengths``."""
+    offsets = np.arange(RF) - RF // 2
+    return np.clip(t[:, None] + offsets[None], 0, np.asarray(lengths)[:, None] - 1)
+
+
+class Sampler:
+    """Training windows: every sequence concatenated into flat arrays, windows gathered by index
+    (a window never crosses a sequence's end: its ends repeat, as at run time)."""
+
+    def __init__(self, renders: list[dict], mocap: list[dict], gaussian: float, rng: np.random.Generator):
+        from videomocap.fitting.lifting import PELVIS, features
+
+        self.rng, self.gaussian = rng, gaussian
+        self.render = self._flat(renders)
+        d = self.render
+        h = height_px(d["pixels"])[:, None, None]
+        d["offset"] = np.where(d["detected"][..., 2:] > 0, (d["detected"][..., :2] - d["pixels"]) / h, 0.0)
+        d["confidence"] = d["detected"][..., 2]
+        d["features"] = np.concatenate([features(r["detected"], r["intrinsics"])[0] for r in renders])
+        self.mocap = self._flat(mocap) if mocap else None
+        if self.mocap is not None:
+            self.mocap["height"] = height_px(self.mocap["pixels"])
+        for flat in (self.render, self.mocap):
+            if flat is not None:
+                flat["target"] = flat["landmarks"] - flat["landmarks"][:, PELVIS : PELVIS + 1]
+
+    @staticmethod
+    def _flat(seqs: list[dict]) -> dict:
+        lengths = np.array([len(q["pixels"]) for q in seqs])
+        out = {k: np.concatenate([q[k] for q in seqs]).astype(np.float64) for k in seqs[0] if k != "intrinsics"}
+        out["intrinsics"] = np.repeat(np.array([q["intrinsics"] for q in seqs]), lengths, axis=0)
+        out["starts"] = np.cumsum(lengths) - lengths
+        out["lengths"] = lengths
+        return out
+
+    def _pick(self, flat: dict, n: int):
+        """``(n, 27)`` flat frame indices of random windows and ``(n,)`` their centres."""
+        which = self.rng.integers(len(flat["lengths"]), size=n)
+        lengths = flat["lengths"][which]
+        t = (self.rng.random(n) * lengths).astype(int)
+        local = np.clip(t[:, None] + np.arange(RF)[None] - RF // 2, 0, lengths[:, None] - 1)
+        base = flat["starts"][which][:, None]
+        return base + local, base[:, 0] + t
+
+    def batch(self, n: int, render_share: float):
+        from videomocap.fitting.lifting import SWAP, features, mirrored, mirrored_output
+
+        n_render = int(round(n * render_share)) if self.mocap is not None else n
+        w, c = self._pick(self.render, n_render)
+        xs, ys = [self.render["features"][w]], [self.render["target"][c]]
+        m = n - n_render
+        if m:
+            mo, donor = self.mocap, self.render
+            w, c = self._pick(mo, m)
+            dw, _ = self._pick(donor, m)
+            h = mo["height"][w][..., None, None]  # (m, 27, 1, 1)
+            offset, conf = donor["offset"][dw], donor["confidence"][dw]  # (m, 27, 24, 2), (m, 27, 24)
+            flip = self.rng.random(m) < 0.5  # the donor's errors mirrored (labels exchanged)
+            offset[flip] = offset[flip][:, :, SWAP] * np.array([-1.0, 1.0])
+            conf[flip] = conf[flip][:, :, SWAP]
+            gauss = self.rng.random(m) < self.gaussian  # or Gaussian, half of it shared over the window
+            g = int(gauss.sum())
+            if g:
+                scale = self.rng.uniform(0.003, 0.05, (g, 1, 1, 1))
+                noise = scale * (self.rng.normal(0, 1, (g, RF, 24, 2)) + self.rng.normal(0, 1, (g, 1, 24, 2)))
+                offset[gauss] = noise
+                conf[gauss] = np.clip(1.0 - np.linalg.norm(noise, axis=-1) * 8, 0.3, 1.0)
+                conf[gauss] *= self.rng.random((g, RF, 24)) >= 0.04
+            kp = np.concatenate([mo["pixels"][w] + offset * h, conf[..., None]], -1)
+            # features() takes one camera: normalise per frame first, then call it with the identity
+            fx, fy, cx, cy = (mo["intrinsics"][w][..., i][..., None] for i in range(4))
+            kp[..., 0] = (kp[..., 0] - cx) / fx
+            kp[..., 1] = (kp[..., 1] - cy) / fy
+            rows = features(kp.reshape(m * RF, 24, 3), (1.0, 1.0, 0.0, 0.0))[0]
+            xs.append(rows.reshape(m, RF, -1))
+            ys.append(mo["target"][c])
+        x = np.concatenate(xs)  # (n, 27, F)
+        y = np.concatenate(ys)  # (n, 24, 3)
+        flip = self.rng.random(n) < 0.5
+        x[flip] = mirrored(x[flip])
+        y[flip] = mirrored_output(y[flip])
+        return x.transpose(0, 2, 1).astype(np.float32), y.astype(np.float32)
+
+
+def pa_mpjpe(predicted: np.ndarray, target: np.ndarray) -> float:
+    from videomocap.metrics import pa_mpjpe as pa
+
+    return float(pa(predicted, target))
+
+
+def evaluate(model, cases: list[dict]) -> dict:
+    import torch
+
+    from videomocap.fitting.lifting import PELVIS, features, mirrored, mirrored_output, windows_padded
+
+    model.eval()
+    model.strided = False
+    pas, mpjpes = [], []
+    with torch.no_grad():
+        for case in cases:
+            rows, ok = features(case["detected"], case["intrinsics"])
+
+            def run(r):
+                x = torch.from_numpy(windows_padded(r).T[None].astype(np.float32))
+                return model(x)[0].numpy().T.reshape(len(r), 24, 3)
+
+            out = 0.5 * (run(rows) + mirrored_output(run(mirrored(rows))))
+            target = case["landmarks"] - case["landmarks"][:, PELVIS : PELVIS + 1]
+            pas.append(pa_mpjpe(out[ok], target[ok]))
+            mpjpes.append(float(np.linalg.norm(out[ok] - target[ok], axis=-1).mean()))
+    model.strided = True
+    model.train()
+    return {"pa_mm": round(1000 * float(np.mean(pas)), 2), "mpjpe_mm": round(1000 * float(np.mean(mpjpes)), 2),
+            "per_clip_pa_mm": {c["clip"]: round(1000 * p, 1) for c, p in zip(cases, pas, strict=True)}}
+
+
+def train(args) -> int:
+    import torch
+
+    from videomocap.fitting.lifting import N_FEATURES, N_KEYPOINTS
+
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(args.seed)
+    renders = load_renders(args.renders)
+    mocap = mocap_chunks(args.mocap_cache, args.bodies, args.seed) if args.mocap_share > 0 else []
+    cases = val_cases()
+    print(f"{len(renders)} render segments ({sum(len(r['pixels']) for r in renders)} frames), "
+          f"{len(mocap)} mocap chunks ({sum(len(m['pixels']) for m in mocap)} frames), {len(cases)} val clips",
+          file=sys.stderr, flush=True)
+    sampler = Sampler(renders, mocap, args.gaussian, rng)
+    model = build_model(args.channels, args.dropout, N_FEATURES, 3 * N_KEYPOINTS)
+    if args.init is not None:  # go on from an earlier run (same width), a new cosine cycle
+        model.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=False)["model"])
+    optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    args.output.mkdir(parents=True, exist_ok=True)
+    config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
+    log = []
+    best = None
+    start = time.time()
+    step = 0
+    next_eval = args.eval_minutes
+    total = args.minutes * 60
+    while True:
+        elapsed = time.time() - start
+        if elapsed > total:
+            break
+        lr = args.lr * 0.5 * (1 + np.cos(np.pi * min(elapsed / total, 1.0)))
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        x, y = sampler.batch(args.batch, 1.0 - args.mocap_share)
+        out = model(torch.from_numpy(x))[:, :, 0].reshape(-1, N_KEYPOINTS, 3)
+        loss = torch.linalg.norm(out - torch.from_numpy(y), dim=-1).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        step += 1
+        if step % 50 == 0:
+            print(f"step {step} {elapsed / 60:.1f} min loss {1000 * loss.item():.1f} mm lr {lr:.2e}",
+                  file=sys.stderr, flush=True)
+        if elapsed / 60 >= next_eval or time.time() - start > total:
+            next_eval += args.eval_minutes
+            result = evaluate(model, cases)
+            result.update(step=step, minutes=round(elapsed / 60, 1), loss_mm=round(1000 * loss.item(), 1))
+            log.append(result)
+            print(json.dumps(result), file=sys.stderr, flush=True)
+            state = {"model": model.state_dict(), "config": config, "val": result}
+            torch.save(state, args.output / "last.pt")
+            if best is None or result["pa_mm"] < best:
+                best = result["pa_mm"]
+                torch.save(state, args.output / "best.pt")
+    result = evaluate(model, cases)
+    result.update(step=step, minutes=round((time.time() - start) / 60, 1))
+    log.append(result)
+    state = {"model": model.state_dict(), "config": config, "val": result}
+    torch.save(state, args.output / "last.pt")
+    if best is None or result["pa_mm"] < best:
+        torch.save(state, args.output / "best.pt")
+    (args.output / "log.json").write_text(json.dumps(log, indent=1))
+    print(json.dumps({"best_val_pa_mm": min(r["pa_mm"] for r in log), "evals": len(log)}))
+    return 0
+
+
+def command_of(config: dict) -> str:
+    """The training command line that ``config`` (a checkpoint's) stands for."""
+    return (
+        f"python scripts/train_lifter.py --renders {config['renders']} --minutes {config['minutes']} "
+        f"--channels {config['channels']} --dropout {config['dropout']} --lr {config['lr']} "
+        f"--batch {config['batch']} --mocap-share {config['mocap_share']} --gaussian {config['gaussian']} "
+        f"--bodies {config['bodies']} --seed {config['seed']} -o {config['output']}"
+        + (f" --init {config['init']}" if config.get("init") else "")
+    )
+
+
+def started_from(config: dict) -> list[dict]:
+    """The chain of runs that ``config`` went on from (``--init``), each with its command and
+    its checkpoint's val figures, earliest first; empty for a run from scratch."""
+    import torch
+
+    chain = []
+    while config.get("init"):
+        path = Path(config["init"])
+        if not path.exists():
+            chain.append({"checkpoint": str(path), "note": "not on this machine"})
+            break
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        config = {k: str(v) if isinstance(v, Path) else v for k, v in state["config"].items()}
+        chain.append({"checkpoint": str(path), "command": command_of(config), "val": state.get("val")})
+    return chain[::-1]
+
+
+def export(checkpoint: Path, output: Path) -> int:
+    import torch
+
+    from videomocap.atomic import atomic_path
+    from videomocap.fitting.lifting import N_FEATURES, N_KEYPOINTS, RECEPTIVE_FIELD
+    from videomocap.prior.model import sha256
+
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    config = state["config"]
+    model = build_model(config["channels"], config["dropout"], N_FEATURES, 3 * N_KEYPOINTS)
+    model.load_state_dict(state["model"])
+    model.eval()
+    model.strided = False
+    x = torch.randn(1, N_FEATURES, 60 + RECEPTIVE_FIELD - 1)
+    with atomic_path(output, suffix=".onnx") as tmp:
+        torch.onnx.export(model, (x,), str(tmp), opset_version=17, dynamo=False, input_names=["features"],
+                          output_names=["landmarks"], dynamic_axes={"features": {2: "time"}, "landmarks": {2: "time"}})
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(output), providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        reference = model(x).numpy()
+    got = session.run(None, {"features": x.numpy()})[0]
+    assert np.abs(got - reference).max() < 1e-4, np.abs(got - reference).max()
+    sidecar = output.with_suffix(".json")
+    document = {
+        "what": "videomocap 2D->3D lifting network: dilated temporal convolutions after VideoPose3D "
+        "(Pavllo et al. 2019), receptive field 27 frames (dilations 1, 3, 9), "
+        f"{config['channels']} channels, {sum(p.numel() for p in model.parameters())} parameters",
+        "input": {"name": "features", "shape": ["1", N_FEATURES, "T + 26"],
+                  "layout": "per frame (videomocap.fitting.lifting.features): 24 keypoints in normalised camera "
+                  "coordinates ((u-cx)/fx, (v-cy)/fy) minus the confident keypoints' mean over their RMS radius "
+                  "(x, y interleaved, 48), the 24 confidences (under 0.2: 0, and the point zeroed), the mean (2), "
+                  "log of the radius (1); the clip's ends repeated 13 frames"},
+        "output": {"name": "landmarks", "shape": ["1", 72, "T"],
+                   "layout": "per frame the 24 landmarks (KEYPOINT_NAMES order, x y z) in the camera frame "
+                   "(OpenCV axes), metres, relative to the pelvis landmark"},
+        "sha256": sha256(output),
+        "training": {
+            "command": command_of(config),
+            "started_from": started_from(config),
+            "data": "CMU Graphics Lab Motion Capture Database (mocap.cs.cmu.edu; free for research and in "
+            "products, not for resale as data): the train split of ../shared/data/cmu/manifest.tsv less "
+            "bench_capture.py's val clips; never the test subjects 03, 17, 29. Rendered segments by "
+            "scripts/render_lift_data.py through the shipped keypoint model (models/keypoints.onnx, "
+            "which saw research-only real photographs: see its sidecar) and projected CMU poses on "
+            "MakeHuman bodies (CC0 assets, ../shared/data/body).",
+            "selection": "PA-MPJPE of the 24 landmarks on the renders of bench_capture.py's val clips "
+            "through the keypoint model (evaluated during training; the best kept)",
+        },
+        "measured": {"val": state["val"]},
+    }
+    sidecar.write_text(json.dumps(document, indent=1) + "\n")
+    print(json.dumps({"onnx": str(output), "sha256": document["sha256"], "val": state["val"]}))
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--renders", type=Path, default=Path("build/lift/data"))
+    parser.add_argument("--mocap-cache", type=Path, default=Path("build/lift/mocap.npz"))
+    parser.add_argument("--bodies", type=int, default=4)
+    parser.add_argument("--mocap-share", type=float, default=0.5)
+    parser.add_argument("--gaussian", type=float, default=0.3, help="share of mocap windows with Gaussian noise")
+    parser.add_argument("--channels", type=int, default=256)
+    parser.add_argument("--dropout", type=float, default=0.25)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--minutes", type=float, default=20.0)
+    parser.add_argument("--eval-minutes", type=float, default=2.0)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--init", type=Path, default=None, metavar="CHECKPOINT", help="start from this checkpoint")
+    parser.add_argument("-o", "--output", type=Path, default=Path("build/lift/run"))
+    parser.add_argument("--export", type=Path, default=None, metavar="CHECKPOINT",
+                        help="export CHECKPOINT to models/lifter.onnx (+ sidecar) instead of training")
+    args = parser.parse_args(argv)
+    if args.export is not None:
+        return export(args.export, REPO / "models" / "lifter.onnx")
+    return train(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

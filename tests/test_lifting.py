@@ -1,0 +1,153 @@
+"""The 2D -> 3D lifting network (``videomocap.fitting.lifting``): its input features, checked
+from their definition and from the mirror image; the shipped ONNX model on a held-out CMU clip
+projected by a camera written here; the fitter's lifting term."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import require_data
+
+from videomocap.body import KEYPOINT_NAMES
+from videomocap.fitting import lifting
+from videomocap.metrics import pa_mpjpe
+
+INTRINSICS = (520.0, 515.0, 321.0, 238.0)
+K = len(KEYPOINT_NAMES)
+
+
+def random_keypoints(rng: np.random.Generator, frames: int = 5) -> np.ndarray:
+    kp = np.zeros((frames, K, 3))
+    kp[..., 0] = rng.uniform(200, 440, (frames, K))
+    kp[..., 1] = rng.uniform(80, 400, (frames, K))
+    kp[..., 2] = rng.uniform(0.3, 1.0, (frames, K))
+    return kp
+
+
+def test_features_keep_the_shape_and_carry_position_and_size_apart():
+    rng = np.random.default_rng(0)
+    kp = random_keypoints(rng)
+    base, ok = lifting.features(kp, INTRINSICS)
+    assert base.shape == (5, lifting.N_FEATURES) and base.dtype == np.float32 and ok.all()
+    fx, fy, cx, cy = INTRINSICS
+    # the person moved by (dx, dy) in normalised camera coordinates and made 1.7 times larger
+    moved = kp.copy()
+    centre = np.stack([(kp[..., 0] - cx) / fx, (kp[..., 1] - cy) / fy], -1).mean(axis=1, keepdims=True)
+    xy = np.stack([(kp[..., 0] - cx) / fx, (kp[..., 1] - cy) / fy], -1)
+    xy = centre + 1.7 * (xy - centre) + np.array([0.05, -0.03])
+    moved[..., 0], moved[..., 1] = xy[..., 0] * fx + cx, xy[..., 1] * fy + cy
+    after, _ = lifting.features(moved, INTRINSICS)
+    shape = slice(0, 3 * K)  # local coordinates and confidences
+    np.testing.assert_allclose(after[:, shape], base[:, shape], atol=1e-5)
+    np.testing.assert_allclose(after[:, 3 * K : 3 * K + 2], base[:, 3 * K : 3 * K + 2] + [0.05, -0.03], atol=1e-6)
+    np.testing.assert_allclose(after[:, -1], base[:, -1] + np.log(1.7), atol=1e-5)
+    # the local coordinates: zero mean, unit RMS radius (from the definition)
+    local = base[:, : 2 * K].reshape(5, K, 2)
+    np.testing.assert_allclose(local.mean(axis=1), 0.0, atol=1e-5)
+    np.testing.assert_allclose(np.sqrt((local**2).sum(-1).mean(1)), 1.0, atol=1e-5)
+
+
+def test_missing_points_are_zero_and_frames_with_too_few_are_not_liftable():
+    rng = np.random.default_rng(1)
+    kp = random_keypoints(rng, 3)
+    kp[0, :4, 2] = 0.1  # under MIN_CONFIDENCE
+    kp[1, :, 2] = 0.0
+    kp[1, : lifting.MIN_POINTS - 1, 2] = 0.9  # one keypoint short
+    kp[2, 3] = np.nan
+    rows, ok = lifting.features(kp, INTRINSICS)
+    assert ok.tolist() == [True, False, True]
+    local = rows[:, : 2 * K].reshape(3, K, 2)
+    assert (local[0, :4] == 0).all() and (rows[0, 2 * K : 2 * K + 4] == 0).all()
+    assert (rows[1] == 0).all()
+    assert (local[2, 3] == 0).all() and np.isfinite(rows).all()
+
+
+def test_mirrored_features_are_the_features_of_the_mirror_image():
+    rng = np.random.default_rng(2)
+    kp = random_keypoints(rng)
+    fx, fy, cx, cy = INTRINSICS
+    mirror = kp[:, lifting.SWAP].copy()  # the image flipped about the principal point: labels exchanged
+    mirror[..., 0] = 2 * cx - mirror[..., 0]
+    np.testing.assert_allclose(
+        lifting.mirrored(lifting.features(kp, INTRINSICS)[0]), lifting.features(mirror, INTRINSICS)[0], atol=1e-5
+    )
+    points = rng.normal(size=(4, K, 3))
+    np.testing.assert_allclose(lifting.mirrored_output(lifting.mirrored_output(points)), points)
+    assert lifting.SWAP[KEYPOINT_NAMES.index("left_wrist")] == KEYPOINT_NAMES.index("right_wrist")
+
+
+def test_windows_repeat_the_clip_ends():
+    rows = np.arange(10, dtype=np.float32)[:, None] * np.ones((1, 3), np.float32)
+    padded = lifting.windows_padded(rows)
+    assert padded.shape == (10 + lifting.RECEPTIVE_FIELD - 1, 3)
+    half = lifting.RECEPTIVE_FIELD // 2
+    assert (padded[:half] == 0).all() and (padded[-half:] == 9).all()
+    np.testing.assert_array_equal(padded[half:-half], rows)
+
+
+def held_out_case(frames: int = 90):
+    """CMU 03_01 (a test subject: neither the lifter nor the prior saw it) on the default body,
+    seen by a camera 3.2 m in front of it: (pixels (T, 24, 2), landmarks (T, 24, 3) camera frame)."""
+    from videomocap.body import Body
+    from videomocap.skeleton import load_amc, load_asf
+
+    cmu = require_data("cmu")
+    require_data("body")
+    skeleton = load_asf(cmu / "03" / "03.asf.gz")
+    dofs = load_amc(cmu / "03" / "03_01.amc.gz", skeleton).grounded().dofs[::4][:frames]
+    world = Body.from_skeleton(skeleton).landmarks(dofs)
+    centre = world.reshape(-1, 3).mean(0)
+    # camera at the centre's height, 3.2 m along world +z, looking back along -z (OpenCV axes)
+    camera = (world - centre) * np.array([1.0, -1.0, -1.0]) + np.array([0.0, 0.0, 3.2])
+    fx, fy, cx, cy = INTRINSICS
+    pixels = np.stack([fx * camera[..., 0] / camera[..., 2] + cx, fy * camera[..., 1] / camera[..., 2] + cy], -1)
+    return pixels, camera
+
+
+@pytest.fixture(scope="module")
+def lifter():
+    if not lifting.MODEL_PATH.exists():
+        pytest.fail(f"{lifting.MODEL_PATH}: the shipped lifting model is missing")
+    return lifting.Lifter()
+
+
+def test_shipped_lifter_recovers_a_held_out_clip_from_clean_keypoints(lifter):
+    pixels, truth = held_out_case()
+    kp = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1)
+    out, ok = lifter.lift(kp, INTRINSICS)
+    assert out.shape == truth.shape and ok.all()
+    pelvis = lifting.PELVIS
+    assert np.abs(out[:, pelvis]).max() < 0.05  # pelvis-relative
+    target = truth - truth[:, pelvis : pelvis + 1]
+    error = 1000 * pa_mpjpe(out, target)
+    assert error < 70.0, error  # mm, after Procrustes alignment per frame
+    # the depth of the limbs is the lifter's job: wrists and ankles on the right side of the pelvis
+    far = [KEYPOINT_NAMES.index(n) for n in ("left_wrist", "right_wrist", "left_ankle", "right_ankle")]
+    agree = np.sign(out[:, far, 2]) == np.sign(target[:, far, 2])
+    big = np.abs(target[:, far, 2]) > 0.15
+    assert agree[big].mean() > 0.8, agree[big].mean()
+
+
+def test_lifting_is_mirror_symmetric_and_skips_frames_without_keypoints(lifter):
+    pixels, _ = held_out_case(40)
+    kp = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1)
+    kp[10, :, 2] = 0.0
+    out, ok = lifter.lift(kp, INTRINSICS)
+    assert not ok[10] and ok.sum() == 39 and np.isnan(out[10]).all() and np.isfinite(out[ok]).all()
+    cx = INTRINSICS[2]
+    mirror = kp[:, lifting.SWAP].copy()
+    mirror[..., 0] = 2 * cx - mirror[..., 0]
+    mirrored_out, _ = lifter.lift(mirror, INTRINSICS)
+    np.testing.assert_allclose(lifting.mirrored_output(mirrored_out[ok]), out[ok], atol=1e-4)
+
+
+def test_no_keypoints_at_all_lift_to_nothing(lifter):
+    out, ok = lifter.lift(np.zeros((5, K, 3)), INTRINSICS)
+    assert not ok.any() and np.isnan(out).all()
+
+
+def test_a_missing_model_is_a_clear_error(tmp_path):
+    from videomocap.errors import SourceError
+
+    with pytest.raises(SourceError, match="no lifting model"):
+        lifting.Lifter(tmp_path / "none.onnx")

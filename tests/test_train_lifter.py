@@ -1,0 +1,96 @@
+"""The lifting network's training script (``scripts/train_lifter.py``): the strided training form
+computes what the exported dilated form computes, the ONNX export matches torch, and training
+windows stay inside their sequence with the transplanted errors where they belong."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+
+from videomocap.fitting import lifting  # noqa: E402
+
+
+def trained_looking_model(seed: int = 0):
+    import train_lifter
+
+    torch.manual_seed(seed)
+    model = train_lifter.build_model(32, 0.25, lifting.N_FEATURES, 3 * lifting.N_KEYPOINTS)
+    for module in model.modules():  # batch-norm statistics that are not the identity
+        if isinstance(module, torch.nn.BatchNorm1d):
+            module.running_mean.normal_(0, 0.3)
+            module.running_var.uniform_(0.5, 2.0)
+            module.weight.data.uniform_(0.5, 1.5)
+            module.bias.data.normal_(0, 0.1)
+    return model.eval()
+
+
+def test_strided_training_form_equals_the_dilated_form_at_every_frame():
+    model = trained_looking_model()
+    x = torch.randn(1, lifting.N_FEATURES, 40 + lifting.RECEPTIVE_FIELD - 1)
+    with torch.no_grad():
+        model.strided = False
+        dilated = model(x)  # (1, 72, 40): one output per frame
+        assert dilated.shape == (1, 72, 40)
+        model.strided = True
+        for t in (0, 17, 39):
+            window = x[:, :, t : t + lifting.RECEPTIVE_FIELD]
+            torch.testing.assert_close(model(window)[:, :, 0], dilated[:, :, t], atol=1e-5, rtol=1e-5)
+
+
+def test_export_matches_torch_and_writes_its_sidecar(tmp_path):
+    import onnxruntime as ort
+    import train_lifter
+
+    model = trained_looking_model(1)
+    config = {"channels": 32, "dropout": 0.25, "renders": "r", "minutes": 1, "lr": 1e-3, "batch": 8,
+              "mocap_share": 0.5, "gaussian": 0.3, "bodies": 1, "seed": 0, "output": "o"}
+    checkpoint = tmp_path / "best.pt"
+    torch.save({"model": model.state_dict(), "config": config, "val": {"pa_mm": 1.0}}, checkpoint)
+    onnx = tmp_path / "lifter.onnx"
+    assert train_lifter.export(checkpoint, onnx) == 0
+    sidecar = json.loads(onnx.with_suffix(".json").read_text())
+    assert sidecar["input"]["shape"][1] == lifting.N_FEATURES and "CMU" in sidecar["training"]["data"]
+    rows = np.random.default_rng(0).normal(size=(33, lifting.N_FEATURES)).astype(np.float32)
+    x = lifting.windows_padded(rows).T[None]
+    got = ort.InferenceSession(str(onnx), providers=["CPUExecutionProvider"]).run(None, {"features": x})[0]
+    model.strided = False
+    with torch.no_grad():
+        np.testing.assert_allclose(got, model(torch.from_numpy(x)).numpy(), atol=1e-4)
+    # the runtime class reads it the same way: (T, 24, 3) per frame
+    out = lifting.Lifter(onnx, flip=False)._run(rows)
+    np.testing.assert_allclose(out, got[0].T.reshape(33, 24, 3), atol=1e-6)
+
+
+def test_training_windows_stay_in_their_sequence_and_carry_the_donors_errors():
+    import train_lifter
+
+    rng = np.random.default_rng(0)
+
+    def sequence(n: int, offset: float) -> dict:
+        pixels = rng.uniform(200, 400, (n, 24, 2))
+        detected = np.concatenate([pixels + offset, np.full((n, 24, 1), 0.9)], -1)
+        landmarks = rng.normal(0, 0.3, (n, 24, 3)) + [0, 0, 3]
+        return {"detected": detected, "pixels": pixels, "landmarks": landmarks,
+                "intrinsics": np.array([500.0, 500.0, 320.0, 240.0])}
+
+    renders = [sequence(10, 3.0), sequence(30, 3.0)]
+    mocap = [{k: v for k, v in sequence(12, 0.0).items() if k != "detected"}]
+    sampler = train_lifter.Sampler(renders, mocap, gaussian=0.0, rng=rng)
+    windows, centres = sampler._pick(sampler.render, 500)
+    starts, lengths = sampler.render["starts"], sampler.render["lengths"]
+    for w, c in zip(windows, centres, strict=True):
+        s = np.searchsorted(starts, c, side="right") - 1
+        assert starts[s] <= w.min() and w.max() < starts[s] + lengths[s] and w[lifting.RECEPTIVE_FIELD // 2] == c
+    # a donor's constant +3 px error, moved onto the mocap sequence in units of its height
+    h_donor = train_lifter.height_px(sampler.render["pixels"])
+    assert np.allclose(sampler.render["offset"][..., 0], 3.0 / h_donor[:, None])
+    x, y = sampler.batch(64, render_share=0.5)
+    assert x.shape == (64, lifting.N_FEATURES, lifting.RECEPTIVE_FIELD) and y.shape == (64, 24, 3)
+    assert np.isfinite(x).all() and np.abs(y[:, lifting.PELVIS]).max() < 1e-6

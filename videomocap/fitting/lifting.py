@@ -1,0 +1,125 @@
+"""2D -> 3D lifting: a temporal network that reads a window of 2D keypoints and predicts the
+body's 3D landmarks, a second opinion on depth for the monocular fit.
+
+``Lifter().lift(keypoints, intrinsics)`` with ``keypoints`` ``(T, 24, 3)`` (pixels + confidence,
+``KEYPOINT_NAMES`` order) returns ``(T, 24, 3)``: each frame's landmarks in the camera frame
+(OpenCV axes, metres), relative to the pelvis landmark, and ``(T,)`` frames it could lift (at
+least ``MIN_POINTS`` confident keypoints). Offline: a centred window of ``RECEPTIVE_FIELD``
+frames (the clip's ends repeated). The network (``models/lifter.onnx``, trained by
+``scripts/train_lifter.py`` on CMU train clips: renders through the keypoint model, and CMU
+poses with the detector's errors) is a dilated temporal convolution after VideoPose3D (Pavllo et
+al., CVPR 2019), run with onnxruntime.
+
+Input features per frame (``features``): each keypoint in normalised camera coordinates
+(``(u - cx) / fx``, ``(v - cy) / fy``), minus the confident keypoints' mean, over their RMS
+radius, times its mask; the confidence; the mean itself and the log of the radius. A keypoint
+under ``MIN_CONFIDENCE`` is missing (zeros). Left/right mirroring (``mirrored``) is an exact
+symmetry of these features and of the output, used for test-time flipping.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from videomocap.body import KEYPOINT_NAMES
+from videomocap.errors import SourceError
+
+MODEL_PATH = Path(__file__).resolve().parents[2] / "models" / "lifter.onnx"
+RECEPTIVE_FIELD = 27
+MIN_CONFIDENCE = 0.2
+MIN_POINTS = 6
+N_KEYPOINTS = len(KEYPOINT_NAMES)
+N_FEATURES = 3 * N_KEYPOINTS + 3
+PELVIS = KEYPOINT_NAMES.index("pelvis")
+SWAP = np.array(
+    [KEYPOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
+     for n in KEYPOINT_NAMES]
+)
+
+
+def features(keypoints: np.ndarray, intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """``(T, N_FEATURES)`` float32 network inputs and ``(T,)`` frames with enough keypoints."""
+    kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    xy = np.stack([(kp[..., 0] - cx) / fx, (kp[..., 1] - cy) / fy], axis=-1)
+    mask = kp[..., 2] >= MIN_CONFIDENCE
+    count = mask.sum(axis=1)
+    ok = count >= MIN_POINTS
+    m = mask[..., None].astype(np.float64)
+    centre = (xy * m).sum(axis=1) / np.maximum(count, 1)[:, None]
+    radius = np.sqrt((((xy - centre[:, None]) ** 2).sum(-1) * mask).sum(1) / np.maximum(count, 1))
+    radius = np.maximum(radius, 1e-4)
+    local = (xy - centre[:, None]) / radius[:, None, None] * m
+    confidence = np.where(mask, kp[..., 2], 0.0)
+    out = np.concatenate(
+        [local.reshape(len(kp), -1), confidence, centre, np.log(radius)[:, None]], axis=1
+    )
+    out[~ok] = 0.0
+    return out.astype(np.float32), ok
+
+
+def mirrored(feature_rows: np.ndarray) -> np.ndarray:
+    """The features of the left/right mirror image (x -> -x about the principal point, the
+    labels exchanged)."""
+    f = np.array(feature_rows, copy=True)
+    local = f[..., : 2 * N_KEYPOINTS].reshape(*f.shape[:-1], N_KEYPOINTS, 2)[..., SWAP, :]
+    local[..., 0] *= -1.0
+    f[..., : 2 * N_KEYPOINTS] = local.reshape(*f.shape[:-1], -1)
+    f[..., 2 * N_KEYPOINTS : 3 * N_KEYPOINTS] = f[..., 2 * N_KEYPOINTS : 3 * N_KEYPOINTS][..., SWAP]
+    f[..., 3 * N_KEYPOINTS] *= -1.0
+    return f
+
+
+def mirrored_output(points: np.ndarray) -> np.ndarray:
+    """3D landmarks ``(..., 24, 3)`` of the mirror image (x -> -x, labels exchanged)."""
+    out = np.array(points, copy=True)[..., SWAP, :]
+    out[..., 0] *= -1.0
+    return out
+
+
+def windows_padded(rows: np.ndarray, receptive_field: int = RECEPTIVE_FIELD) -> np.ndarray:
+    """``(T, F)`` -> ``(T + receptive_field - 1, F)``: the ends repeated (a centred window for
+    every frame)."""
+    pad = receptive_field // 2
+    return np.concatenate([np.repeat(rows[:1], pad, 0), rows, np.repeat(rows[-1:], pad, 0)], axis=0)
+
+
+class Lifter:
+    """The shipped lifting network on onnxruntime (one thread by default: the fit runs beside it)."""
+
+    def __init__(self, path: str | Path = MODEL_PATH, threads: int = 1, flip: bool = True):
+        try:
+            import onnxruntime as ort
+        except ImportError as error:  # pragma: no cover - a runtime dependency
+            raise SourceError("lifting needs onnxruntime (pip install onnxruntime)") from error
+        path = Path(path)
+        if not path.exists():
+            raise SourceError(f"{path}: no lifting model (build it with scripts/train_lifter.py)")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = int(threads)
+        options.inter_op_num_threads = 1
+        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        self.input = self.session.get_inputs()[0].name
+        self.flip = flip
+
+    def _run(self, rows: np.ndarray) -> np.ndarray:
+        x = windows_padded(rows).T[None].astype(np.float32)  # (1, F, T + RF - 1)
+        y = self.session.run(None, {self.input: x})[0][0]  # (72, T)
+        return y.T.reshape(len(rows), N_KEYPOINTS, 3).astype(np.float64)
+
+    def lift(self, keypoints: np.ndarray, intrinsics) -> tuple[np.ndarray, np.ndarray]:
+        """``(T, 24, 3)`` pelvis-relative camera-frame landmarks (metres) and ``(T,)`` lifted."""
+        rows, ok = features(keypoints, intrinsics)
+        if not ok.any():
+            return np.full((len(rows), N_KEYPOINTS, 3), np.nan), ok
+        # frames without enough keypoints take their nearest liftable neighbour's input
+        good = np.flatnonzero(ok)
+        nearest = good[np.clip(np.searchsorted(good, np.arange(len(rows))), 0, len(good) - 1)]
+        rows = rows[nearest]
+        out = self._run(rows)
+        if self.flip:
+            out = 0.5 * (out + mirrored_output(self._run(mirrored(rows))))
+        out[~ok] = np.nan
+        return out, ok
