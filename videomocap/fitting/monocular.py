@@ -11,6 +11,7 @@ Per frame a damped Gauss-Newton minimises (all terms squared and summed)::
 
     sum_k  c_k rho(|project(landmark_k) - keypoint_k| / s)   confidence-weighted, Cauchy-robust
   + lambda_pose |z(dofs)|^2_var                               the prior's pose Gaussian (optional)
+  + sum_k rho(|(landmark_k - pelvis) - lifted_k| / s_lift)    the lifting network's 3D (optional)
   + |x - x_predicted|^2 / sigma_t^2                           temporal (both modes)
   + |dofs - clip(dofs)|^2 / sigma_limit^2                     ASF joint limits
   + contact rows                                              a standing foot keeps still, on the floor
