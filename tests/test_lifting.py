@@ -151,3 +151,9 @@ def test_a_missing_model_is_a_clear_error(tmp_path):
 
     with pytest.raises(SourceError, match="no lifting model"):
         lifting.Lifter(tmp_path / "none.onnx")
+
+
+def test_the_shipped_model_loads_once_per_process():
+    if not lifting.MODEL_PATH.exists():
+        pytest.fail(f"{lifting.MODEL_PATH}: the shipped lifting model is missing")
+    assert lifting.shipped() is lifting.shipped()

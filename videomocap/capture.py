@@ -579,7 +579,7 @@ def batch_item(item: dict, options: dict) -> dict:
 
 
 def versions(options: dict) -> dict:
-    """What decides a capture's output: the prior's and the keypoint model's files."""
+    """What decides a capture's output: the prior's, the keypoint model's and the lifter's files."""
     from videomocap.prior import default_prior_path
     from videomocap.prior.model import sha256
 
@@ -588,6 +588,6 @@ def versions(options: dict) -> dict:
     if not options.get("no_prior") and prior.exists():
         out["prior_sha256"] = sha256(prior)
     models = Path(__file__).resolve().parents[1] / "models"
-    for path in sorted(models.glob("keypoint*.onnx")):
+    for path in sorted(models.glob("keypoint*.onnx")) + sorted(models.glob("lifter.onnx")):
         out[f"{path.name}_sha256"] = sha256(path)
     return out

@@ -19,6 +19,7 @@ symmetry of these features and of the output, used for test-time flipping.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -123,3 +124,13 @@ class Lifter:
             out = 0.5 * (out + mirrored_output(self._run(mirrored(rows))))
         out[~ok] = np.nan
         return out, ok
+
+
+@lru_cache(maxsize=2)
+def _loaded(path: str, stamp: int) -> Lifter:
+    return Lifter(path)
+
+
+def shipped() -> Lifter:
+    """The shipped model, loaded once per process (again if the file changes)."""
+    return _loaded(str(MODEL_PATH), MODEL_PATH.stat().st_mtime_ns)

@@ -984,7 +984,7 @@ def lifted_landmarks(fitter: MonocularFitter, keypoints: np.ndarray, intrinsics,
     if lifter is None:
         if not lifting.MODEL_PATH.exists():
             return None
-        lifter = lifting.Lifter()
+        lifter = lifting.shipped()
     points, ok = lifter.lift(keypoints, intrinsics)
     if not ok.any():
         return None
