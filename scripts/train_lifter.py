@@ -34,7 +34,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 REPO = Path(__file__).resolve().parents[1]
-RF = 27
+
+from videomocap.fitting.lifting import RECEPTIVE_FIELD as RF  # noqa: E402
 
 
 def build_model(channels: int, dropout: float, n_in: int, n_out: int):
@@ -78,9 +79,12 @@ def build_model(channels: int, dropout: float, n_in: int, n_out: int):
 
 
 def height_px(pixels: np.ndarray) -> np.ndarray:
-    """Per frame, the person's size in pixels: vertical extent, or half the horizontal one."""
-    y, x = pixels[..., 1], pixels[..., 0]
-    return np.maximum(20.0, np.maximum(y.max(-1) - y.min(-1), 0.5 * (x.max(-1) - x.min(-1))))
+    """Per frame of ``pixels`` ``(T, 24, 2)``, the person's size as the fitter measures it
+    (``person_height_px`` of every point)."""
+    from videomocap.fitting.monocular import person_height_px
+
+    ones = np.ones(pixels.shape[1:2] + (1,))
+    return np.array([person_height_px(np.concatenate([p, ones], axis=1), 0.0) for p in pixels])
 
 
 def load_renders(folder: Path) -> list[dict]:
@@ -142,21 +146,16 @@ def mocap_chunks(cache: Path, bodies: int, seed: int) -> list[dict]:
 
 
 def val_cases() -> list[dict]:
-    """The bench's val clips, rendered, through the shipped keypoint model (cached by the bench)."""
-    from bench_capture import SPLITS
+    """The bench's val clips, rendered, through the shipped keypoint model (the bench's renders
+    and its keypoint cache: ``bench_capture.py --split val --detector`` makes them)."""
+    from bench_capture import SPLITS, detected_keypoints
 
     from videomocap.body import KEYPOINT_NAMES
-    from videomocap.detection import MODEL_PATH
-    from videomocap.prior.model import sha256
 
-    tag = sha256(MODEL_PATH)[:16]
     out = []
     for folder in sorted(Path(REPO / "build/bench_capture/renders").glob("*_f120")):
         clip = "_".join(folder.name.split("_")[:2])
         if clip not in SPLITS["val"]:
-            continue
-        cached = sorted(folder.glob(f"keypoints_{tag}_*.npy"))
-        if not cached:
             continue
         document = json.loads((folder / "annotations.json").read_text())
         by_image = {a["image_id"]: a for a in document["annotations"]}
@@ -164,18 +163,12 @@ def val_cases() -> list[dict]:
         c = images[0]["camera"]
         out.append({
             "clip": clip,
-            "detected": np.load(cached[-1]),
+            "detected": detected_keypoints(folder / "rgb.mp4"),
             "landmarks": np.array([[by_image[im["id"]]["keypoints_3d_camera"][n] for n in KEYPOINT_NAMES]
                                    for im in images]),
             "intrinsics": np.array([c["fx"], c["fy"], c["cx"], c["cy"]]),
         })
     return out
-
-
-def window_index(lengths: list[int], t: np.ndarray) -> np.ndarray:
-    """``(B, 27)`` frame indices of centred windows at ``t`` within a sequence of ``lengths``."""
-    offsets = np.arange(RF) - RF // 2
-    return np.clip(t[:, None] + offsets[None], 0, np.asarray(lengths)[:, None] - 1)
 
 
 class Sampler:
@@ -257,16 +250,11 @@ class Sampler:
         return x.transpose(0, 2, 1).astype(np.float32), y.astype(np.float32)
 
 
-def pa_mpjpe(predicted: np.ndarray, target: np.ndarray) -> float:
-    from videomocap.metrics import pa_mpjpe as pa
-
-    return float(pa(predicted, target))
-
-
 def evaluate(model, cases: list[dict]) -> dict:
     import torch
 
     from videomocap.fitting.lifting import PELVIS, features, mirrored, mirrored_output, windows_padded
+    from videomocap.metrics import pa_mpjpe
 
     model.eval()
     model.strided = False
@@ -311,6 +299,17 @@ def train(args) -> int:
     args.output.mkdir(parents=True, exist_ok=True)
     config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
     log = []
+
+    def checkpoint(result: dict, best: float | None) -> float:
+        """Log ``result``, save ``last.pt`` and, when it is the best so far, ``best.pt``."""
+        log.append(result)
+        state = {"model": model.state_dict(), "config": config, "val": result}
+        torch.save(state, args.output / "last.pt")
+        if best is None or result["pa_mm"] < best:
+            torch.save(state, args.output / "best.pt")
+            return result["pa_mm"]
+        return best
+
     best = None
     start = time.time()
     step = 0
@@ -337,20 +336,11 @@ def train(args) -> int:
             next_eval += args.eval_minutes
             result = evaluate(model, cases)
             result.update(step=step, minutes=round(elapsed / 60, 1), loss_mm=round(1000 * loss.item(), 1))
-            log.append(result)
             print(json.dumps(result), file=sys.stderr, flush=True)
-            state = {"model": model.state_dict(), "config": config, "val": result}
-            torch.save(state, args.output / "last.pt")
-            if best is None or result["pa_mm"] < best:
-                best = result["pa_mm"]
-                torch.save(state, args.output / "best.pt")
+            best = checkpoint(result, best)
     result = evaluate(model, cases)
     result.update(step=step, minutes=round((time.time() - start) / 60, 1))
-    log.append(result)
-    state = {"model": model.state_dict(), "config": config, "val": result}
-    torch.save(state, args.output / "last.pt")
-    if best is None or result["pa_mm"] < best:
-        torch.save(state, args.output / "best.pt")
+    checkpoint(result, best)
     (args.output / "log.json").write_text(json.dumps(log, indent=1))
     print(json.dumps({"best_val_pa_mm": min(r["pa_mm"] for r in log), "evals": len(log)}))
     return 0

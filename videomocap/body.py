@@ -48,6 +48,11 @@ KEYPOINT_NAMES: tuple[str, ...] = (
     "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
     "neck", "head_top", "pelvis", "left_heel", "right_heel", "left_big_toe", "right_big_toe",
 )  # DESIGN.md "Keypoints": COCO-17 order, then the seven extra points (24 in all)
+# each keypoint's mirror image: the index of the same point with left and right exchanged
+MIRROR_INDEX = np.array(
+    [KEYPOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
+     for n in KEYPOINT_NAMES]
+)
 
 # The 31 CMU ASF bones: the body-part labels of the renders (label i = PART_NAMES[i]).
 PART_NAMES: tuple[str, ...] = (

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from videomocap.body import KEYPOINT_NAMES
+from videomocap.body import KEYPOINT_NAMES, MIRROR_INDEX
 
 MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "keypoints.onnx"
 # ``detect(rgb)`` without a region (photos): a person whose first find spans at least this
@@ -193,8 +193,7 @@ _DRAWN = [("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"), ("left
 LIMB_PAIRS = [(KEYPOINT_NAMES.index(a), KEYPOINT_NAMES.index(b)) for a, b in _DRAWN]
 # points that score a detection (torso, limbs, head): not the small face and foot points
 # each keypoint's mirror image (left <-> right)
-FLIP_INDEX = np.array([KEYPOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
-                       for n in KEYPOINT_NAMES])
+FLIP_INDEX = MIRROR_INDEX
 _SCORED = np.array([KEYPOINT_NAMES.index(n) for n in KEYPOINT_NAMES[5:17] + ("neck", "head_top", "nose")])
 
 

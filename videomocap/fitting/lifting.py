@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from videomocap.body import KEYPOINT_NAMES
+from videomocap.body import KEYPOINT_NAMES, MIRROR_INDEX
 from videomocap.errors import SourceError
 
 MODEL_PATH = Path(__file__).resolve().parents[2] / "models" / "lifter.onnx"
@@ -34,10 +34,7 @@ MIN_POINTS = 6
 N_KEYPOINTS = len(KEYPOINT_NAMES)
 N_FEATURES = 3 * N_KEYPOINTS + 3
 PELVIS = KEYPOINT_NAMES.index("pelvis")
-SWAP = np.array(
-    [KEYPOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
-     for n in KEYPOINT_NAMES]
-)
+SWAP = MIRROR_INDEX
 
 
 def features(keypoints: np.ndarray, intrinsics) -> tuple[np.ndarray, np.ndarray]:

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from videomocap.body import KEYPOINT_NAMES, Body
+from videomocap.body import KEYPOINT_NAMES, MIRROR_INDEX, Body
 from videomocap.fitting.kinematics import LandmarkKinematics
 from videomocap.skeleton import Skeleton, clip_dofs
 
@@ -43,9 +43,7 @@ UP_LEVER = 0.3
 _K = 24  # the keypoints; rows _K, _K + 1 of the kinematics are the root and its up point
 _NAME = {name: k for k, name in enumerate(KEYPOINT_NAMES)}
 # Keypoint index permutation that exchanges every left and right label.
-SWAP = np.array(
-    [_NAME[n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")] for n in KEYPOINT_NAMES]
-)
+SWAP = MIRROR_INDEX
 PAIRS = [(k, int(SWAP[k])) for k in range(len(KEYPOINT_NAMES)) if SWAP[k] > k]
 FOOT_POINTS = tuple(_NAME[n] for n in ("left_heel", "left_big_toe", "right_heel", "right_big_toe"))
 TORSO = tuple(_NAME[n] for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip"))

@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from videomocap.body import KEYPOINT_NAMES
+from videomocap.body import KEYPOINT_NAMES, MIRROR_INDEX
 from videomocap.detection import roi_affine, roi_from_box
 
 K = len(KEYPOINT_NAMES)
@@ -40,12 +40,7 @@ LIMBS12 = [
     )
 ]
 # index of each keypoint's mirror image (left <-> right), for flips and the symmetric loss
-FLIP = np.array(
-    [
-        KEYPOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
-        for n in KEYPOINT_NAMES
-    ]
-)
+FLIP = MIRROR_INDEX
 
 _COCO = {n: n for n in KEYPOINT_NAMES[:17]}
 _LIMB_NAMES = {n: n for n in KEYPOINT_NAMES[5:17]}
