@@ -38,21 +38,25 @@ REPO = Path(__file__).resolve().parents[1]
 from videomocap.fitting.lifting import RECEPTIVE_FIELD as RF  # noqa: E402
 
 
-def build_model(channels: int, dropout: float, n_in: int, n_out: int):
+def build_model(channels: int, dropout: float, n_in: int, n_out: int, blocks: int = 2):
+    """The lifter with ``blocks`` residual blocks after the first layer: dilations 3, 9, 27, ...
+    (receptive field ``3 ** (blocks + 1)``: 27 with 2 blocks, 81 with 3)."""
     from torch import nn
 
     class TemporalLifter(nn.Module):
-        """Dilated temporal convolutions (receptive field 27: dilations 1, 3, 9); ``strided``:
-        the training form, kernels 3 with stride 3 on exactly 27 frames (identical weights)."""
+        """Dilated temporal convolutions (receptive field ``receptive_field``: dilations 1, 3,
+        9, ...); ``strided``: the training form, kernels 3 with stride 3 on exactly
+        ``receptive_field`` frames (identical weights)."""
 
         def __init__(self) -> None:
             super().__init__()
+            self.receptive_field = 3 ** (blocks + 1)
             self.expand = nn.Conv1d(n_in, channels, 3, bias=False)
             self.expand_bn = nn.BatchNorm1d(channels, momentum=0.1)
-            self.convs = nn.ModuleList([nn.Conv1d(channels, channels, 3, bias=False) for _ in range(2)])
-            self.bns = nn.ModuleList([nn.BatchNorm1d(channels, momentum=0.1) for _ in range(2)])
-            self.points = nn.ModuleList([nn.Conv1d(channels, channels, 1, bias=False) for _ in range(2)])
-            self.point_bns = nn.ModuleList([nn.BatchNorm1d(channels, momentum=0.1) for _ in range(2)])
+            self.convs = nn.ModuleList([nn.Conv1d(channels, channels, 3, bias=False) for _ in range(blocks)])
+            self.bns = nn.ModuleList([nn.BatchNorm1d(channels, momentum=0.1) for _ in range(blocks)])
+            self.points = nn.ModuleList([nn.Conv1d(channels, channels, 1, bias=False) for _ in range(blocks)])
+            self.point_bns = nn.ModuleList([nn.BatchNorm1d(channels, momentum=0.1) for _ in range(blocks)])
             self.shrink = nn.Conv1d(channels, n_out, 1)
             self.drop = nn.Dropout(dropout)
             self.strided = True
@@ -65,7 +69,8 @@ def build_model(channels: int, dropout: float, n_in: int, n_out: int):
         def forward(self, x):
             relu = nn.functional.relu
             x = self.drop(relu(self.expand_bn(self._conv(self.expand, x, 1))))
-            for i, dilation in enumerate((3, 9)):
+            for i in range(len(self.convs)):
+                dilation = 3 ** (i + 1)
                 residual = x[:, :, 1::3] if self.strided else x[:, :, dilation:-dilation]
                 x = self.drop(relu(self.bns[i](self._conv(self.convs[i], x, dilation))))
                 x = self.drop(relu(self.point_bns[i](self.points[i](x))))
@@ -73,6 +78,26 @@ def build_model(channels: int, dropout: float, n_in: int, n_out: int):
             return self.shrink(x)
 
     return TemporalLifter()
+
+
+def grow_from(model, state: dict) -> int:
+    """Load ``state`` (a checkpoint's ``model`` of the same width and fewer or as many blocks)
+    into ``model``; the blocks it lacks start as the identity (their last batch norm's scale
+    and shift zero, so each adds nothing to its residual): the grown network computes what the
+    smaller one did, now at the centre of a wider window. Returns the number of new blocks."""
+    import torch
+
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if unexpected:
+        raise ValueError(f"checkpoint has layers this model lacks: {unexpected[:4]}")
+    new = sorted({int(k.split(".")[1]) for k in missing if k.startswith(("convs.", "bns.", "points.", "point_bns."))})
+    if any(not k.startswith(("convs.", "bns.", "points.", "point_bns.")) for k in missing):
+        raise ValueError(f"checkpoint lacks layers that are not blocks: {missing[:4]}")
+    with torch.no_grad():
+        for i in new:
+            model.point_bns[i].weight.zero_()
+            model.point_bns[i].bias.zero_()
+    return len(new)
 
 
 # ------------------------------------------------------------------ data
@@ -175,10 +200,11 @@ class Sampler:
     """Training windows: every sequence concatenated into flat arrays, windows gathered by index
     (a window never crosses a sequence's end: its ends repeat, as at run time)."""
 
-    def __init__(self, renders: list[dict], mocap: list[dict], gaussian: float, rng: np.random.Generator):
+    def __init__(self, renders: list[dict], mocap: list[dict], gaussian: float, rng: np.random.Generator,
+                 receptive_field: int = RF):
         from videomocap.fitting.lifting import PELVIS, features
 
-        self.rng, self.gaussian = rng, gaussian
+        self.rng, self.gaussian, self.rf = rng, gaussian, int(receptive_field)
         self.render = self._flat(renders)
         d = self.render
         h = height_px(d["pixels"])[:, None, None]
@@ -202,11 +228,11 @@ class Sampler:
         return out
 
     def _pick(self, flat: dict, n: int):
-        """``(n, 27)`` flat frame indices of random windows and ``(n,)`` their centres."""
+        """``(n, rf)`` flat frame indices of random windows and ``(n,)`` their centres."""
         which = self.rng.integers(len(flat["lengths"]), size=n)
         lengths = flat["lengths"][which]
         t = (self.rng.random(n) * lengths).astype(int)
-        local = np.clip(t[:, None] + np.arange(RF)[None] - RF // 2, 0, lengths[:, None] - 1)
+        local = np.clip(t[:, None] + np.arange(self.rf)[None] - self.rf // 2, 0, lengths[:, None] - 1)
         base = flat["starts"][which][:, None]
         return base + local, base[:, 0] + t
 
@@ -221,8 +247,8 @@ class Sampler:
             mo, donor = self.mocap, self.render
             w, c = self._pick(mo, m)
             dw, _ = self._pick(donor, m)
-            h = mo["height"][w][..., None, None]  # (m, 27, 1, 1)
-            offset, conf = donor["offset"][dw], donor["confidence"][dw]  # (m, 27, 24, 2), (m, 27, 24)
+            h = mo["height"][w][..., None, None]  # (m, rf, 1, 1)
+            offset, conf = donor["offset"][dw], donor["confidence"][dw]  # (m, rf, 24, 2), (m, rf, 24)
             flip = self.rng.random(m) < 0.5  # the donor's errors mirrored (labels exchanged)
             offset[flip] = offset[flip][:, :, SWAP] * np.array([-1.0, 1.0])
             conf[flip] = conf[flip][:, :, SWAP]
@@ -230,19 +256,19 @@ class Sampler:
             g = int(gauss.sum())
             if g:
                 scale = self.rng.uniform(0.003, 0.05, (g, 1, 1, 1))
-                noise = scale * (self.rng.normal(0, 1, (g, RF, 24, 2)) + self.rng.normal(0, 1, (g, 1, 24, 2)))
+                noise = scale * (self.rng.normal(0, 1, (g, self.rf, 24, 2)) + self.rng.normal(0, 1, (g, 1, 24, 2)))
                 offset[gauss] = noise
                 conf[gauss] = np.clip(1.0 - np.linalg.norm(noise, axis=-1) * 8, 0.3, 1.0)
-                conf[gauss] *= self.rng.random((g, RF, 24)) >= 0.04
+                conf[gauss] *= self.rng.random((g, self.rf, 24)) >= 0.04
             kp = np.concatenate([mo["pixels"][w] + offset * h, conf[..., None]], -1)
             # features() takes one camera: normalise per frame first, then call it with the identity
             fx, fy, cx, cy = (mo["intrinsics"][w][..., i][..., None] for i in range(4))
             kp[..., 0] = (kp[..., 0] - cx) / fx
             kp[..., 1] = (kp[..., 1] - cy) / fy
-            rows = features(kp.reshape(m * RF, 24, 3), (1.0, 1.0, 0.0, 0.0))[0]
-            xs.append(rows.reshape(m, RF, -1))
+            rows = features(kp.reshape(m * self.rf, 24, 3), (1.0, 1.0, 0.0, 0.0))[0]
+            xs.append(rows.reshape(m, self.rf, -1))
             ys.append(mo["target"][c])
-        x = np.concatenate(xs)  # (n, 27, F)
+        x = np.concatenate(xs)  # (n, rf, F)
         y = np.concatenate(ys)  # (n, 24, 3)
         flip = self.rng.random(n) < 0.5
         x[flip] = mirrored(x[flip])
@@ -264,7 +290,7 @@ def evaluate(model, cases: list[dict]) -> dict:
             rows, ok = features(case["detected"], case["intrinsics"])
 
             def run(r):
-                x = torch.from_numpy(windows_padded(r).T[None].astype(np.float32))
+                x = torch.from_numpy(windows_padded(r, model.receptive_field).T[None].astype(np.float32))
                 return model(x)[0].numpy().T.reshape(len(r), 24, 3)
 
             out = 0.5 * (run(rows) + mirrored_output(run(mirrored(rows))))
@@ -285,16 +311,18 @@ def train(args) -> int:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)
-    renders = load_renders(args.renders)
+    renders = [r for folder in args.renders.split(",") for r in load_renders(Path(folder))]
     mocap = mocap_chunks(args.mocap_cache, args.bodies, args.seed) if args.mocap_share > 0 else []
     cases = val_cases()
     print(f"{len(renders)} render segments ({sum(len(r['pixels']) for r in renders)} frames), "
           f"{len(mocap)} mocap chunks ({sum(len(m['pixels']) for m in mocap)} frames), {len(cases)} val clips",
           file=sys.stderr, flush=True)
-    sampler = Sampler(renders, mocap, args.gaussian, rng)
-    model = build_model(args.channels, args.dropout, N_FEATURES, 3 * N_KEYPOINTS)
-    if args.init is not None:  # go on from an earlier run (same width), a new cosine cycle
-        model.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=False)["model"])
+    model = build_model(args.channels, args.dropout, N_FEATURES, 3 * N_KEYPOINTS, args.blocks)
+    if args.init is not None:  # go on from an earlier run (same width, as many blocks or fewer), a new cosine cycle
+        grown = grow_from(model, torch.load(args.init, map_location="cpu", weights_only=False)["model"])
+        print(f"from {args.init}: {grown} new block(s), receptive field {model.receptive_field}",
+              file=sys.stderr, flush=True)
+    sampler = Sampler(renders, mocap, args.gaussian, rng, model.receptive_field)
     optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     args.output.mkdir(parents=True, exist_ok=True)
     config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
@@ -353,6 +381,7 @@ def command_of(config: dict) -> str:
         f"--channels {config['channels']} --dropout {config['dropout']} --lr {config['lr']} "
         f"--batch {config['batch']} --mocap-share {config['mocap_share']} --gaussian {config['gaussian']} "
         f"--bodies {config['bodies']} --seed {config['seed']} -o {config['output']}"
+        + (f" --blocks {config['blocks']}" if config.get("blocks", 2) != 2 else "")
         + (f" --init {config['init']}" if config.get("init") else "")
     )
 
@@ -378,16 +407,18 @@ def export(checkpoint: Path, output: Path) -> int:
     import torch
 
     from videomocap.atomic import atomic_path
-    from videomocap.fitting.lifting import N_FEATURES, N_KEYPOINTS, RECEPTIVE_FIELD
+    from videomocap.fitting.lifting import N_FEATURES, N_KEYPOINTS
     from videomocap.prior.model import sha256
 
     state = torch.load(checkpoint, map_location="cpu", weights_only=False)
     config = state["config"]
-    model = build_model(config["channels"], config["dropout"], N_FEATURES, 3 * N_KEYPOINTS)
+    blocks = int(config.get("blocks", 2))
+    model = build_model(config["channels"], config["dropout"], N_FEATURES, 3 * N_KEYPOINTS, blocks)
     model.load_state_dict(state["model"])
     model.eval()
     model.strided = False
-    x = torch.randn(1, N_FEATURES, 60 + RECEPTIVE_FIELD - 1)
+    rf = model.receptive_field
+    x = torch.randn(1, N_FEATURES, 60 + rf - 1)
     with atomic_path(output, suffix=".onnx") as tmp:
         torch.onnx.export(model, (x,), str(tmp), opset_version=17, dynamo=False, input_names=["features"],
                           output_names=["landmarks"], dynamic_axes={"features": {2: "time"}, "landmarks": {2: "time"}})
@@ -401,13 +432,15 @@ def export(checkpoint: Path, output: Path) -> int:
     sidecar = output.with_suffix(".json")
     document = {
         "what": "videomocap 2D->3D lifting network: dilated temporal convolutions after VideoPose3D "
-        "(Pavllo et al. 2019), receptive field 27 frames (dilations 1, 3, 9), "
+        f"(Pavllo et al. 2019), receptive field {rf} frames (dilations "
+        f"{', '.join(str(3 ** i) for i in range(blocks + 1))}), "
         f"{config['channels']} channels, {sum(p.numel() for p in model.parameters())} parameters",
-        "input": {"name": "features", "shape": ["1", N_FEATURES, "T + 26"],
+        "receptive_field": rf,
+        "input": {"name": "features", "shape": ["1", N_FEATURES, f"T + {rf - 1}"],
                   "layout": "per frame (videomocap.fitting.lifting.features): 24 keypoints in normalised camera "
                   "coordinates ((u-cx)/fx, (v-cy)/fy) minus the confident keypoints' mean over their RMS radius "
                   "(x, y interleaved, 48), the 24 confidences (under 0.2: 0, and the point zeroed), the mean (2), "
-                  "log of the radius (1); the clip's ends repeated 13 frames"},
+                  f"log of the radius (1); the clip's ends repeated {rf // 2} frames"},
         "output": {"name": "landmarks", "shape": ["1", 72, "T"],
                    "layout": "per frame the 24 landmarks (KEYPOINT_NAMES order, x y z) in the camera frame "
                    "(OpenCV axes), metres, relative to the pelvis landmark"},
@@ -433,12 +466,13 @@ def export(checkpoint: Path, output: Path) -> int:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--renders", type=Path, default=Path("build/lift/data"))
+    parser.add_argument("--renders", default="build/lift/data", help="folders of render_lift_data.py, comma-separated")
     parser.add_argument("--mocap-cache", type=Path, default=Path("build/lift/mocap.npz"))
     parser.add_argument("--bodies", type=int, default=4)
     parser.add_argument("--mocap-share", type=float, default=0.5)
     parser.add_argument("--gaussian", type=float, default=0.3, help="share of mocap windows with Gaussian noise")
     parser.add_argument("--channels", type=int, default=256)
+    parser.add_argument("--blocks", type=int, default=2, help="residual blocks: receptive field 3 ** (blocks + 1)")
     parser.add_argument("--dropout", type=float, default=0.25)
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--batch", type=int, default=256)

@@ -157,3 +157,21 @@ def test_the_shipped_model_loads_once_per_process():
     if not lifting.MODEL_PATH.exists():
         pytest.fail(f"{lifting.MODEL_PATH}: the shipped lifting model is missing")
     assert lifting.shipped() is lifting.shipped()
+
+
+def test_the_window_length_comes_from_the_sidecar(tmp_path):
+    import json
+
+    from videomocap.errors import SourceError
+
+    model = tmp_path / "lifter.onnx"
+    assert lifting.receptive_field_of(model) == lifting.RECEPTIVE_FIELD  # no sidecar: the first models' 27
+    model.with_suffix(".json").write_text(json.dumps({"receptive_field": 81}))
+    assert lifting.receptive_field_of(model) == 81
+    for bad in (80, "81", 1):
+        model.with_suffix(".json").write_text(json.dumps({"receptive_field": bad}))
+        with pytest.raises(SourceError, match="receptive_field"):
+            lifting.receptive_field_of(model)
+    model.with_suffix(".json").write_text("{")
+    with pytest.raises(SourceError, match="lifter.json"):
+        lifting.receptive_field_of(model)

@@ -17,11 +17,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from videomocap.fitting import lifting  # noqa: E402
 
 
-def trained_looking_model(seed: int = 0):
+def trained_looking_model(seed: int = 0, blocks: int = 2):
     import train_lifter
 
     torch.manual_seed(seed)
-    model = train_lifter.build_model(32, 0.25, lifting.N_FEATURES, 3 * lifting.N_KEYPOINTS)
+    model = train_lifter.build_model(32, 0.25, lifting.N_FEATURES, 3 * lifting.N_KEYPOINTS, blocks)
     for module in model.modules():  # batch-norm statistics that are not the identity
         if isinstance(module, torch.nn.BatchNorm1d):
             module.running_mean.normal_(0, 0.3)
@@ -31,17 +31,40 @@ def trained_looking_model(seed: int = 0):
     return model.eval()
 
 
-def test_strided_training_form_equals_the_dilated_form_at_every_frame():
-    model = trained_looking_model()
-    x = torch.randn(1, lifting.N_FEATURES, 40 + lifting.RECEPTIVE_FIELD - 1)
+@pytest.mark.parametrize("blocks, receptive_field", [(2, 27), (3, 81)])
+def test_strided_training_form_equals_the_dilated_form_at_every_frame(blocks, receptive_field):
+    model = trained_looking_model(blocks=blocks)
+    assert model.receptive_field == receptive_field
+    x = torch.randn(1, lifting.N_FEATURES, 40 + receptive_field - 1)
     with torch.no_grad():
         model.strided = False
         dilated = model(x)  # (1, 72, 40): one output per frame
         assert dilated.shape == (1, 72, 40)
         model.strided = True
         for t in (0, 17, 39):
-            window = x[:, :, t : t + lifting.RECEPTIVE_FIELD]
+            window = x[:, :, t : t + receptive_field]
             torch.testing.assert_close(model(window)[:, :, 0], dilated[:, :, t], atol=1e-5, rtol=1e-5)
+
+
+def test_a_grown_model_computes_what_the_smaller_one_did_at_its_window_centre():
+    import train_lifter
+
+    small = trained_looking_model(2)
+    grown = train_lifter.build_model(32, 0.25, lifting.N_FEATURES, 3 * lifting.N_KEYPOINTS, 3)
+    assert train_lifter.grow_from(grown, small.state_dict()) == 1
+    grown.eval()
+    small.strided = grown.strided = False
+    x = torch.randn(1, lifting.N_FEATURES, 30 + 80)
+    with torch.no_grad():
+        # the 81-frame window's centre is the 27-frame window's centre 27 frames in
+        torch.testing.assert_close(grown(x), small(x)[:, :, 27:-27], atol=1e-6, rtol=1e-6)
+    # the new block is a real block: once its last batch norm moves, the output moves
+    with torch.no_grad():
+        grown.point_bns[2].bias.fill_(0.5)
+        assert (grown(x) - small(x)[:, :, 27:-27]).abs().max() > 1e-3
+    # a checkpoint with layers the model lacks is an error, not a partial load
+    with pytest.raises(ValueError, match="lacks"):
+        train_lifter.grow_from(small, grown.state_dict())
 
 
 def test_export_matches_torch_and_writes_its_sidecar(tmp_path):
@@ -57,6 +80,7 @@ def test_export_matches_torch_and_writes_its_sidecar(tmp_path):
     assert train_lifter.export(checkpoint, onnx) == 0
     sidecar = json.loads(onnx.with_suffix(".json").read_text())
     assert sidecar["input"]["shape"][1] == lifting.N_FEATURES and "CMU" in sidecar["training"]["data"]
+    assert sidecar["receptive_field"] == 27 == lifting.receptive_field_of(onnx)
     rows = np.random.default_rng(0).normal(size=(33, lifting.N_FEATURES)).astype(np.float32)
     x = lifting.windows_padded(rows).T[None]
     got = ort.InferenceSession(str(onnx), providers=["CPUExecutionProvider"]).run(None, {"features": x})[0]
@@ -94,3 +118,45 @@ def test_training_windows_stay_in_their_sequence_and_carry_the_donors_errors():
     x, y = sampler.batch(64, render_share=0.5)
     assert x.shape == (64, lifting.N_FEATURES, lifting.RECEPTIVE_FIELD) and y.shape == (64, 24, 3)
     assert np.isfinite(x).all() and np.abs(y[:, lifting.PELVIS]).max() < 1e-6
+
+
+def test_an_81_frame_export_runs_at_its_own_window_in_the_runtime(tmp_path):
+    import onnxruntime as ort
+    import train_lifter
+
+    model = trained_looking_model(2, blocks=3)
+    config = {"channels": 32, "dropout": 0.25, "renders": "r", "minutes": 1, "lr": 1e-3, "batch": 8,
+              "mocap_share": 0.5, "gaussian": 0.3, "bodies": 1, "seed": 0, "output": "o", "blocks": 3}
+    checkpoint = tmp_path / "best.pt"
+    torch.save({"model": model.state_dict(), "config": config, "val": {"pa_mm": 1.0}}, checkpoint)
+    onnx = tmp_path / "lifter.onnx"
+    assert train_lifter.export(checkpoint, onnx) == 0
+    sidecar = json.loads(onnx.with_suffix(".json").read_text())
+    assert sidecar["receptive_field"] == 81 and sidecar["input"]["shape"][2] == "T + 80"
+    assert "--blocks 3" in sidecar["training"]["command"]
+    lifter = lifting.Lifter(onnx, flip=False)
+    assert lifter.receptive_field == 81
+    rows = np.random.default_rng(1).normal(size=(20, lifting.N_FEATURES)).astype(np.float32)
+    x = lifting.windows_padded(rows, 81).T[None]
+    model.strided = False
+    with torch.no_grad():
+        expected = model(torch.from_numpy(x)).numpy()[0].T.reshape(20, 24, 3)
+    np.testing.assert_allclose(lifter._run(rows), expected, atol=1e-4)
+    session = ort.InferenceSession(str(onnx), providers=["CPUExecutionProvider"])
+    assert session.run(None, {"features": x})[0].shape == (1, 72, 20)
+
+
+def test_the_sampler_cuts_windows_of_the_models_length():
+    import train_lifter
+
+    rng = np.random.default_rng(2)
+    pixels = rng.uniform(200, 400, (50, 24, 2))
+    render = {"detected": np.concatenate([pixels, np.full((50, 24, 1), 0.9)], -1), "pixels": pixels,
+              "landmarks": rng.normal(0, 0.3, (50, 24, 3)) + [0, 0, 3],
+              "intrinsics": np.array([500.0, 500.0, 320.0, 240.0])}
+    mocap = [{k: v for k, v in render.items() if k != "detected"}]
+    sampler = train_lifter.Sampler([render], mocap, gaussian=0.5, rng=rng, receptive_field=81)
+    windows, centres = sampler._pick(sampler.render, 40)
+    assert windows.shape == (40, 81) and (windows[:, 40] == centres).all()
+    x, y = sampler.batch(16, render_share=0.5)
+    assert x.shape == (16, lifting.N_FEATURES, 81) and np.isfinite(x).all()

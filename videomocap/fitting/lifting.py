@@ -4,8 +4,9 @@ body's 3D landmarks, a second opinion on depth for the monocular fit.
 ``Lifter().lift(keypoints, intrinsics)`` with ``keypoints`` ``(T, 24, 3)`` (pixels + confidence,
 ``KEYPOINT_NAMES`` order) returns ``(T, 24, 3)``: each frame's landmarks in the camera frame
 (OpenCV axes, metres), relative to the pelvis landmark, and ``(T,)`` frames it could lift (at
-least ``MIN_POINTS`` confident keypoints). Offline: a centred window of ``RECEPTIVE_FIELD``
-frames (the clip's ends repeated). The network (``models/lifter.onnx``, trained by
+least ``MIN_POINTS`` confident keypoints). Offline: a centred window of the model's receptive
+field (its sidecar's ``receptive_field``; ``RECEPTIVE_FIELD`` for a sidecar that does not say)
+frames, the clip's ends repeated. The network (``models/lifter.onnx``, trained by
 ``scripts/train_lifter.py`` on CMU train clips: renders through the keypoint model, and CMU
 poses with the detector's errors) is a dilated temporal convolution after VideoPose3D (Pavllo et
 al., CVPR 2019), run with onnxruntime.
@@ -84,6 +85,23 @@ def windows_padded(rows: np.ndarray, receptive_field: int = RECEPTIVE_FIELD) -> 
     return np.concatenate([np.repeat(rows[:1], pad, 0), rows, np.repeat(rows[-1:], pad, 0)], axis=0)
 
 
+def receptive_field_of(path: str | Path) -> int:
+    """The window length of the model at ``path``: its sidecar's ``receptive_field`` (an odd
+    power of 3), or ``RECEPTIVE_FIELD`` when there is no sidecar or it does not say."""
+    import json
+
+    sidecar = Path(path).with_suffix(".json")
+    if not sidecar.exists():
+        return RECEPTIVE_FIELD
+    try:
+        value = json.loads(sidecar.read_text()).get("receptive_field", RECEPTIVE_FIELD)
+    except json.JSONDecodeError as error:
+        raise SourceError(f"{sidecar}: not JSON ({error})") from None
+    if not isinstance(value, int) or value < 3 or value % 2 == 0:
+        raise SourceError(f"{sidecar}: receptive_field must be an odd integer >= 3, got {value!r}")
+    return value
+
+
 class Lifter:
     """The shipped lifting network on onnxruntime (one thread by default: the fit runs beside it)."""
 
@@ -101,9 +119,10 @@ class Lifter:
         self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         self.input = self.session.get_inputs()[0].name
         self.flip = flip
+        self.receptive_field = receptive_field_of(path)
 
     def _run(self, rows: np.ndarray) -> np.ndarray:
-        x = windows_padded(rows).T[None].astype(np.float32)  # (1, F, T + RF - 1)
+        x = windows_padded(rows, self.receptive_field).T[None].astype(np.float32)  # (1, F, T + RF - 1)
         y = self.session.run(None, {self.input: x})[0][0]  # (72, T)
         return y.T.reshape(len(rows), N_KEYPOINTS, 3).astype(np.float64)
 
