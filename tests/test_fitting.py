@@ -173,6 +173,35 @@ def test_lifted_landmarks_settle_the_depth_that_noisy_keypoints_leave_open(setup
     assert abs(error(nan_rows) - plain) < 1e-9
 
 
+def test_the_offline_refinement_keeps_the_lifted_landmarks_term(setup):
+    """``refine`` (the offline pass with the feet anchored) takes the frame's lifted landmarks as
+    ``fit`` does: with the true ones it ends closer to the truth than without them, and NaN
+    rows are the same as none."""
+    skeleton, dofs, body = setup
+    truth = place(skeleton, dofs[:12])
+    world = body.landmarks(truth)
+    pixels = project(world)
+    rng = np.random.default_rng(5)
+    height = np.array([person_height_px(np.c_[p, np.ones(len(p))], 0.0) for p in pixels])[:, None, None]
+    noisy = np.concatenate([pixels + rng.normal(0, 0.03, pixels.shape) * height, np.ones(pixels.shape[:2] + (1,))], -1)
+    camera = world @ CAMERA_FROM_WORLD.T
+    pelvis = KEYPOINT_NAMES.index("pelvis")
+    lifted = camera - camera[:, pelvis : pelvis + 1]
+    heel = KEYPOINT_NAMES.index("left_heel")
+    fitter = MonocularFitter(body, INTRINSICS, fps=30.0, prior=load_default().bind(skeleton))
+    plain, pulled = [], []
+    for t in range(12):
+        result = fitter.fit(noisy[t])
+        anchors = {heel: world[t, heel]}
+        without = fitter.refine(result, noisy[t], anchors, iterations=5)
+        with_lift = fitter.refine(result, noisy[t], anchors, iterations=5, lifted=lifted[t])
+        nan_lift = fitter.refine(result, noisy[t], anchors, iterations=5, lifted=np.full_like(lifted[t], np.nan))
+        np.testing.assert_allclose(nan_lift.dofs, without.dofs)
+        plain.append(metric_error(skeleton, without.dofs, truth[t]))
+        pulled.append(metric_error(skeleton, with_lift.dofs, truth[t]))
+    assert np.mean(pulled) < 0.7 * np.mean(plain), (np.mean(plain), np.mean(pulled))  # 106 -> 46 mm here
+
+
 def test_too_few_keypoints_is_a_failure_and_the_next_frames_recover(setup):
     skeleton, dofs, body = setup
     truth = place(skeleton, dofs[:10])

@@ -331,13 +331,16 @@ class MonocularFitter:
         frame (None: the fitter's own causal contact tracking). ``lifted``: ``(K, 3)`` the
         landmarks relative to the pelvis in the camera frame (metres, scaled to this body), from
         ``lifting.Lifter``, or None (NaN rows are ignored): a term pulling the body towards them."""
-        self._lifted = None
-        if lifted is not None and np.isfinite(lifted).any():
-            self._lifted = np.asarray(lifted, dtype=np.float64) @ CAMERA_FROM_WORLD  # camera -> world axes
+        self._set_lifted(lifted)
         try:
             return self._fit(keypoints, contacts)
         finally:
             self._lifted = None
+
+    def _set_lifted(self, lifted: np.ndarray | None) -> None:
+        self._lifted = None
+        if lifted is not None and np.isfinite(lifted).any():
+            self._lifted = np.asarray(lifted, dtype=np.float64) @ CAMERA_FROM_WORLD  # camera -> world axes
 
     def _fit(self, keypoints: np.ndarray, contacts: dict[int, np.ndarray] | None) -> FrameFit:
         s = self.settings
@@ -394,12 +397,22 @@ class MonocularFitter:
         return FrameFit(dofs, bool(fitted), float(err), swapped, bool(reinit), confidence * fitted, landmarks)
 
     def refine(
-        self, result: FrameFit, keypoints: np.ndarray, contacts: dict[int, np.ndarray], iterations: int = 3
+        self, result: FrameFit, keypoints: np.ndarray, contacts: dict[int, np.ndarray], iterations: int = 3,
+        lifted: np.ndarray | None = None,
     ) -> FrameFit:
         """``result`` re-solved with the contact rows of ``contacts`` (keypoint -> anchor) and a
-        tether to itself: the offline pass that plants standing feet (no search, no flips)."""
+        tether to itself: the offline pass that plants standing feet (no search, no flips).
+        ``lifted``: the frame's lifted landmarks, as ``fit`` took them (the same term)."""
         if not result.fitted or not contacts:
             return result
+        self._set_lifted(lifted)
+        try:
+            return self._refine(result, keypoints, contacts, iterations)
+        finally:
+            self._lifted = None
+
+    def _refine(self, result: FrameFit, keypoints: np.ndarray, contacts: dict[int, np.ndarray],
+                iterations: int) -> FrameFit:
         s = self.settings
         kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
         kp[:, 2] = np.where(kp[:, 2] >= s.min_confidence, np.clip(kp[:, 2], 0.0, 1.0), 0.0)
@@ -962,7 +975,8 @@ def fit_clip(
         standing = contact_model.detect_contacts(feet, floor, fps, fitter.settings.contact_speed)
         anchors = contact_model.contact_anchors(feet, standing, floor, FOOT_POINTS)
         fitter.set_floor(*floor)
-        results = [fitter.refine(r, keypoints[t], anchors[t]) for t, r in enumerate(results)]
+        results = [fitter.refine(r, keypoints[t], anchors[t], lifted=None if lifted is None else lifted[t])
+                   for t, r in enumerate(results)]
         camera_dofs = smoothed(results)
         if foot_lock:
             camera_dofs = _lock_feet(fitter, camera_dofs, floor, fps)
