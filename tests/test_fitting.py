@@ -172,6 +172,18 @@ def test_lifted_landmarks_settle_the_depth_that_noisy_keypoints_leave_open(setup
     nan_rows[:, :] = np.nan  # NaN rows are ignored: the plain fit
     assert abs(error(nan_rows) - plain) < 1e-9
 
+    def error_with(settings: FitSettings, lifts) -> float:
+        fitter = MonocularFitter(body, INTRINSICS, fps=30.0, prior=prior, settings=settings)
+        fitted = np.array([fitter.fit(noisy[t], lifted=None if lifts is None else lifts[t]).dofs for t in range(20)])
+        return float(np.mean([metric_error(skeleton, fitted[t], truth[t]) for t in range(20)]))
+
+    # lift_pixel_std is the keypoints' weight in frames with lifted landmarks, and only there
+    assert abs(error_with(FitSettings(lift_pixel_std=0.5), None) - plain) < 1e-9
+    assert abs(error_with(FitSettings(lift_pixel_std=0.5), nan_rows) - plain) < 1e-9
+    tight = error_with(FitSettings(lift_pixel_std=0.005), lifted)
+    loose = error_with(FitSettings(lift_pixel_std=0.05), lifted)
+    assert loose < tight - 0.002, (tight, loose)  # trusting the noisy keypoints less, the lifted truth more
+
 
 def test_the_offline_refinement_keeps_the_lifted_landmarks_term(setup):
     """``refine`` (the offline pass with the feet anchored) takes the frame's lifted landmarks as

@@ -97,7 +97,11 @@ class FitSettings:
     ``lift_robust`` the Cauchy scale of that term in ``lift_std`` units (chosen on val with the
     detector's keypoints and session 10's first lifter: lift_std 0.08 / 0.04 / 0.02 m gave
     PA-MPJPE 83.2 / 81.6 / 81.3 mm, 98.5 without the term; 0.04 keeps more weight on the
-    keypoints, which matters when they are good).
+    keypoints, which matters when they are good). ``lift_pixel_std`` replaces ``pixel_std`` in
+    the frames fitted with lifted landmarks: those carry the window's evidence, and the keypoint
+    model's own 2D error (0.056 of the height on the val renders) is larger than ``pixel_std``
+    (chosen on val with the detector's keypoints, session 11: 0.012 / 0.02 / 0.03 gave PA-MPJPE
+    77.5 / 75.3 / 74.9 mm; ground truth + ``corrupt()`` 40.4 / 42.0 mm for 0.012 / 0.02).
     """
 
     pixel_std: float = 0.012
@@ -126,6 +130,7 @@ class FitSettings:
     lost_error: float = 4.0
     lift_std: float = 0.04
     lift_robust: float = 3.0
+    lift_pixel_std: float = 0.02
 
 
 # Live capture: fewer iterations, a restart every 10th frame and one limb's flip every 5th (never
@@ -347,7 +352,7 @@ class MonocularFitter:
         kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
         kp[:, 2] = np.where(kp[:, 2] >= s.min_confidence, np.clip(kp[:, 2], 0.0, 1.0), 0.0)
         n_seen = int(np.count_nonzero(kp[:, 2]))
-        sigma = s.pixel_std * person_height_px(kp, s.min_confidence)
+        sigma = (s.pixel_std if self._lifted is None else s.lift_pixel_std) * person_height_px(kp, s.min_confidence)
         if n_seen < s.min_keypoints:
             dofs = self._predicted_dofs()
             self._advance(None)
@@ -416,7 +421,7 @@ class MonocularFitter:
         s = self.settings
         kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
         kp[:, 2] = np.where(kp[:, 2] >= s.min_confidence, np.clip(kp[:, 2], 0.0, 1.0), 0.0)
-        sigma = s.pixel_std * person_height_px(kp, s.min_confidence)
+        sigma = (s.pixel_std if self._lifted is None else s.lift_pixel_std) * person_height_px(kp, s.min_confidence)
         x0 = self._pinv @ result.dofs
         x, err = self._solve(x0, kp, sigma, x0, iterations, contacts, checked=False)
         if err > s.lost_error:
