@@ -10,14 +10,17 @@ Training data, CMU train split only (never the bench's val clips or the test sub
   height, and its confidences), or, for a share ``--gaussian``, Gaussian noise correlated in
   time.
 
-Windows of 27 frames, the centre frame's pelvis-relative camera-frame landmarks as the target,
-mirrored half the time; loss: the mean per-landmark distance. The network trains in its strided
+Windows of the receptive field (27 frames with ``--blocks 2``, 81 with 3; ``--init`` from a
+run with fewer blocks grows it, ``grow_from``), the centre frame's pelvis-relative camera-frame
+landmarks as the target, mirrored half the time; loss: the mean per-landmark distance. The network trains in its strided
 form (VideoPose3D's trick: the same weights, one output per window) and is exported in its
 dilated form (any length). Selection: the PA-MPJPE of the 24 landmarks on the renders of the
 bench's val clips through the keypoint model (``build/bench_capture/renders``, made by
 ``scripts/bench_capture.py --split val --detector``).
 
     .venv/bin/python scripts/train_lifter.py --renders build/lift/data --minutes 20 -o build/lift/run1
+    .venv/bin/python scripts/train_lifter.py --renders build/lift/data,build/lift/data_seed3 --blocks 3 \
+        --init build/lift/run1/best.pt --minutes 40 -o build/lift/run2   (81 frames, grown from run1)
     .venv/bin/python scripts/train_lifter.py --export build/lift/run1/best.pt   (-> models/lifter.onnx + .json)
 """
 
