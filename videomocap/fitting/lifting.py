@@ -87,7 +87,8 @@ def windows_padded(rows: np.ndarray, receptive_field: int = RECEPTIVE_FIELD) -> 
 
 def receptive_field_of(path: str | Path) -> int:
     """The window length of the model at ``path``: its sidecar's ``receptive_field`` (an odd
-    power of 3), or ``RECEPTIVE_FIELD`` when there is no sidecar or it does not say."""
+    number of frames; ``3 ** (blocks + 1)`` for ``train_lifter.py``'s models), or
+    ``RECEPTIVE_FIELD`` when there is no sidecar or it does not say."""
     import json
 
     sidecar = Path(path).with_suffix(".json")

@@ -16,6 +16,8 @@ Per frame a damped Gauss-Newton minimises (all terms squared and summed)::
   + |dofs - clip(dofs)|^2 / sigma_limit^2                     ASF joint limits
   + contact rows                                              a standing foot keeps still, on the floor
 
+(``s``: ``pixel_std`` times the person's height, ``lift_pixel_std`` in frames with lifted landmarks)
+
 over a reduced parameter set (``parameter_map``): fingers, hands, toes and the forearm twist
 are not observable from the 24 keypoints and stay at zero; the three spine bones and the two
 neck bones share one rotation each. Landmarks are those of the performer's skinned body
@@ -342,6 +344,12 @@ class MonocularFitter:
         finally:
             self._lifted = None
 
+    def _sigma(self, kp: np.ndarray) -> float:
+        """The reprojection term's noise in pixels for keypoints ``kp``: ``pixel_std`` (or
+        ``lift_pixel_std`` in a frame with lifted landmarks) times the person's height."""
+        s = self.settings
+        return (s.pixel_std if self._lifted is None else s.lift_pixel_std) * person_height_px(kp, s.min_confidence)
+
     def _set_lifted(self, lifted: np.ndarray | None) -> None:
         self._lifted = None
         if lifted is not None and np.isfinite(lifted).any():
@@ -352,7 +360,7 @@ class MonocularFitter:
         kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
         kp[:, 2] = np.where(kp[:, 2] >= s.min_confidence, np.clip(kp[:, 2], 0.0, 1.0), 0.0)
         n_seen = int(np.count_nonzero(kp[:, 2]))
-        sigma = (s.pixel_std if self._lifted is None else s.lift_pixel_std) * person_height_px(kp, s.min_confidence)
+        sigma = self._sigma(kp)
         if n_seen < s.min_keypoints:
             dofs = self._predicted_dofs()
             self._advance(None)
@@ -421,7 +429,7 @@ class MonocularFitter:
         s = self.settings
         kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
         kp[:, 2] = np.where(kp[:, 2] >= s.min_confidence, np.clip(kp[:, 2], 0.0, 1.0), 0.0)
-        sigma = (s.pixel_std if self._lifted is None else s.lift_pixel_std) * person_height_px(kp, s.min_confidence)
+        sigma = self._sigma(kp)
         x0 = self._pinv @ result.dofs
         x, err = self._solve(x0, kp, sigma, x0, iterations, contacts, checked=False)
         if err > s.lost_error:
