@@ -28,6 +28,7 @@ loss discounts what is left.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from dataclasses import dataclass, field, replace
 
@@ -338,11 +339,8 @@ class MonocularFitter:
         frame (None: the fitter's own causal contact tracking). ``lifted``: ``(K, 3)`` the
         landmarks relative to the pelvis in the camera frame (metres, scaled to this body), from
         ``lifting.Lifter``, or None (NaN rows are ignored): a term pulling the body towards them."""
-        self._set_lifted(lifted)
-        try:
+        with self._lift_term(lifted):
             return self._fit(keypoints, contacts)
-        finally:
-            self._lifted = None
 
     def _sigma(self, kp: np.ndarray) -> float:
         """The reprojection term's noise in pixels for keypoints ``kp``: ``pixel_std`` (or
@@ -350,10 +348,16 @@ class MonocularFitter:
         s = self.settings
         return (s.pixel_std if self._lifted is None else s.lift_pixel_std) * person_height_px(kp, s.min_confidence)
 
-    def _set_lifted(self, lifted: np.ndarray | None) -> None:
+    @contextlib.contextmanager
+    def _lift_term(self, lifted: np.ndarray | None):
+        """The lifted landmarks ``lifted`` (camera frame, or None) as this frame's lift term."""
         self._lifted = None
         if lifted is not None and np.isfinite(lifted).any():
             self._lifted = np.asarray(lifted, dtype=np.float64) @ CAMERA_FROM_WORLD  # camera -> world axes
+        try:
+            yield
+        finally:
+            self._lifted = None
 
     def _fit(self, keypoints: np.ndarray, contacts: dict[int, np.ndarray] | None) -> FrameFit:
         s = self.settings
@@ -418,20 +422,12 @@ class MonocularFitter:
         ``lifted``: the frame's lifted landmarks, as ``fit`` took them (the same term)."""
         if not result.fitted or not contacts:
             return result
-        self._set_lifted(lifted)
-        try:
-            return self._refine(result, keypoints, contacts, iterations)
-        finally:
-            self._lifted = None
-
-    def _refine(self, result: FrameFit, keypoints: np.ndarray, contacts: dict[int, np.ndarray],
-                iterations: int) -> FrameFit:
         s = self.settings
         kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
         kp[:, 2] = np.where(kp[:, 2] >= s.min_confidence, np.clip(kp[:, 2], 0.0, 1.0), 0.0)
-        sigma = self._sigma(kp)
         x0 = self._pinv @ result.dofs
-        x, err = self._solve(x0, kp, sigma, x0, iterations, contacts, checked=False)
+        with self._lift_term(lifted):
+            x, err = self._solve(x0, kp, self._sigma(kp), x0, iterations, contacts, checked=False)
         if err > s.lost_error:
             return result
         dofs = self.A @ x
