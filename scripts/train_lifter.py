@@ -93,8 +93,9 @@ def grow_from(model, state: dict) -> int:
     missing, unexpected = model.load_state_dict(state, strict=False)
     if unexpected:
         raise ValueError(f"checkpoint has layers this model lacks: {unexpected[:4]}")
-    new = sorted({int(k.split(".")[1]) for k in missing if k.startswith(("convs.", "bns.", "points.", "point_bns."))})
-    if any(not k.startswith(("convs.", "bns.", "points.", "point_bns.")) for k in missing):
+    block_layers = ("convs.", "bns.", "points.", "point_bns.")  # the modules a block has, one entry each
+    new = sorted({int(k.split(".")[1]) for k in missing if k.startswith(block_layers)})
+    if any(not k.startswith(block_layers) for k in missing):
         raise ValueError(f"checkpoint lacks layers that are not blocks: {missing[:4]}")
     with torch.no_grad():
         for i in new:
