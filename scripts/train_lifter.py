@@ -38,7 +38,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 REPO = Path(__file__).resolve().parents[1]
 
+from videomocap.body import KEYPOINT_NAMES  # noqa: E402
 from videomocap.fitting.lifting import RECEPTIVE_FIELD as RF  # noqa: E402
+
+
+def _indices(*names: str) -> list[int]:
+    return [KEYPOINT_NAMES.index(n) for n in names]
+
+
+# keypoint dropout (``--drop``): what an occluded limb, or a frame cut at the knees or the hips, takes away
+_LIMB_PARTS = (("elbow", "wrist"), ("wrist",), ("knee", "ankle", "heel", "big_toe"), ("ankle", "heel", "big_toe"))
+LIMBS = [_indices(*(f"{side}_{part}" for part in parts)) for side in ("left", "right") for parts in _LIMB_PARTS]
+BELOW_KNEES = _indices(*(f"{s}_{p}" for s in ("left", "right") for p in ("ankle", "heel", "big_toe")))
+BELOW_HIPS = BELOW_KNEES + _indices("left_knee", "right_knee")
 
 
 def build_model(channels: int, dropout: float, n_in: int, n_out: int, blocks: int = 2):
@@ -205,10 +217,10 @@ class Sampler:
     (a window never crosses a sequence's end: its ends repeat, as at run time)."""
 
     def __init__(self, renders: list[dict], mocap: list[dict], gaussian: float, rng: np.random.Generator,
-                 receptive_field: int = RF):
+                 receptive_field: int = RF, drop: float = 0.0):
         from videomocap.fitting.lifting import PELVIS, features
 
-        self.rng, self.gaussian, self.rf = rng, gaussian, int(receptive_field)
+        self.rng, self.gaussian, self.rf, self.drop = rng, gaussian, int(receptive_field), float(drop)
         self.render = self._flat(renders)
         d = self.render
         h = height_px(d["pixels"])[:, None, None]
@@ -240,12 +252,50 @@ class Sampler:
         base = flat["starts"][which][:, None]
         return base + local, base[:, 0] + t
 
+    @staticmethod
+    def _features(kp: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
+        """``lifting.features`` of windows ``(n, rf, 24, 3)`` seen by per-frame cameras
+        ``(n, rf, 4)``: normalised per frame first, then through ``features`` with the identity."""
+        from videomocap.fitting.lifting import features
+
+        kp = np.array(kp, dtype=np.float64, copy=True)
+        fx, fy, cx, cy = (intrinsics[..., i][..., None] for i in range(4))
+        kp[..., 0] = (kp[..., 0] - cx) / fx
+        kp[..., 1] = (kp[..., 1] - cy) / fy
+        n, rf = kp.shape[:2]
+        return features(kp.reshape(n * rf, 24, 3), (1.0, 1.0, 0.0, 0.0))[0].reshape(n, rf, -1)
+
+    def keep_mask(self, n: int) -> np.ndarray:
+        """``(n, rf, 24)`` 0/1: which keypoints a window keeps, one of three ways of losing them
+        (``--drop``): a limb occluded for a stretch of the window, the legs below the knees (or
+        the hips) out of the frame throughout, or each keypoint missing at random (5-30 %)."""
+        keep = np.ones((n, self.rf, 24))
+        kind = self.rng.integers(3, size=n)
+        span = self.rng.integers(1, self.rf + 1, size=n)
+        start = (self.rng.random(n) * (self.rf - span + 1)).astype(int)
+        frames = np.arange(self.rf)[None]
+        in_span = (frames >= start[:, None]) & (frames < (start + span)[:, None])  # (n, rf)
+        for i in np.flatnonzero(kind == 0):
+            keep[i][np.ix_(in_span[i], LIMBS[self.rng.integers(len(LIMBS))])] = 0.0
+        for i in np.flatnonzero(kind == 1):
+            keep[i][:, BELOW_KNEES if self.rng.random() < 0.7 else BELOW_HIPS] = 0.0
+        rate = self.rng.uniform(0.05, 0.3, size=(n, 1, 1))
+        random = kind == 2
+        keep[random] = (self.rng.random((int(random.sum()), self.rf, 24)) >= rate[random]).astype(float)
+        return keep
+
     def batch(self, n: int, render_share: float):
-        from videomocap.fitting.lifting import SWAP, features, mirrored, mirrored_output
+        from videomocap.fitting.lifting import SWAP, mirrored, mirrored_output
 
         n_render = int(round(n * render_share)) if self.mocap is not None else n
         w, c = self._pick(self.render, n_render)
         xs, ys = [self.render["features"][w]], [self.render["target"][c]]
+        dropped = self.rng.random(n_render) < self.drop
+        if dropped.any():  # those windows' features again, with keypoints taken away
+            kp = self.render["detected"][w[dropped]].copy()  # (d, rf, 24, 3)
+            kp[..., 2] *= self.keep_mask(kp.shape[0])
+            xs[0] = xs[0].copy()
+            xs[0][dropped] = self._features(kp, self.render["intrinsics"][w[dropped]])
         m = n - n_render
         if m:
             mo, donor = self.mocap, self.render
@@ -264,13 +314,10 @@ class Sampler:
                 offset[gauss] = noise
                 conf[gauss] = np.clip(1.0 - np.linalg.norm(noise, axis=-1) * 8, 0.3, 1.0)
                 conf[gauss] *= self.rng.random((g, self.rf, 24)) >= 0.04
+            dropped = self.rng.random(m) < self.drop
+            conf[dropped] *= self.keep_mask(int(dropped.sum()))
             kp = np.concatenate([mo["pixels"][w] + offset * h, conf[..., None]], -1)
-            # features() takes one camera: normalise per frame first, then call it with the identity
-            fx, fy, cx, cy = (mo["intrinsics"][w][..., i][..., None] for i in range(4))
-            kp[..., 0] = (kp[..., 0] - cx) / fx
-            kp[..., 1] = (kp[..., 1] - cy) / fy
-            rows = features(kp.reshape(m * self.rf, 24, 3), (1.0, 1.0, 0.0, 0.0))[0]
-            xs.append(rows.reshape(m, self.rf, -1))
+            xs.append(self._features(kp, mo["intrinsics"][w]))
             ys.append(mo["target"][c])
         x = np.concatenate(xs)  # (n, rf, F)
         y = np.concatenate(ys)  # (n, 24, 3)
@@ -326,7 +373,7 @@ def train(args) -> int:
         grown = grow_from(model, torch.load(args.init, map_location="cpu", weights_only=False)["model"])
         print(f"from {args.init}: {grown} new block(s), receptive field {model.receptive_field}",
               file=sys.stderr, flush=True)
-    sampler = Sampler(renders, mocap, args.gaussian, rng, model.receptive_field)
+    sampler = Sampler(renders, mocap, args.gaussian, rng, model.receptive_field, args.drop)
     optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     args.output.mkdir(parents=True, exist_ok=True)
     config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
@@ -386,6 +433,7 @@ def command_of(config: dict) -> str:
         f"--batch {config['batch']} --mocap-share {config['mocap_share']} --gaussian {config['gaussian']} "
         f"--bodies {config['bodies']} --seed {config['seed']} -o {config['output']}"
         + (f" --blocks {config['blocks']}" if config.get("blocks", 2) != 2 else "")
+        + (f" --drop {config['drop']}" if config.get("drop", 0.0) else "")
         + (f" --init {config['init']}" if config.get("init") else "")
     )
 
@@ -475,6 +523,8 @@ def main(argv=None) -> int:
     parser.add_argument("--bodies", type=int, default=4)
     parser.add_argument("--mocap-share", type=float, default=0.5)
     parser.add_argument("--gaussian", type=float, default=0.3, help="share of mocap windows with Gaussian noise")
+    parser.add_argument("--drop", type=float, default=0.0,
+                        help="share of windows with keypoints taken away (a limb, the lower legs, or at random)")
     parser.add_argument("--channels", type=int, default=256)
     parser.add_argument("--blocks", type=int, default=2, help="residual blocks: receptive field 3 ** (blocks + 1)")
     parser.add_argument("--dropout", type=float, default=0.25)

@@ -160,3 +160,40 @@ def test_the_sampler_cuts_windows_of_the_models_length():
     assert windows.shape == (40, 81) and (windows[:, 40] == centres).all()
     x, y = sampler.batch(16, render_share=0.5)
     assert x.shape == (16, lifting.N_FEATURES, 81) and np.isfinite(x).all()
+
+
+def test_keypoint_dropout_takes_keypoints_away_as_occlusion_or_framing_would():
+    import train_lifter
+
+    rng = np.random.default_rng(3)
+    pixels = rng.uniform(200, 400, (60, 24, 2))
+    camera = np.array([500.0, 510.0, 320.0, 240.0])
+    render = {"detected": np.concatenate([pixels, np.full((60, 24, 1), 0.9)], -1), "pixels": pixels,
+              "landmarks": rng.normal(0, 0.3, (60, 24, 3)) + [0, 0, 3], "intrinsics": camera}
+    mocap = [{k: v for k, v in render.items() if k != "detected"}]
+    sampler = train_lifter.Sampler([render], mocap, gaussian=0.0, rng=rng, drop=1.0)
+    rf = sampler.rf
+    # per-frame normalisation then the identity camera = features() with the camera itself
+    window = render["detected"][:rf][None]
+    np.testing.assert_allclose(sampler._features(window, np.broadcast_to(camera, (1, rf, 4)))[0],
+                               lifting.features(window[0], camera)[0], atol=1e-5)
+    keep = sampler.keep_mask(400)
+    assert keep.shape == (400, rf, 24) and set(np.unique(keep)) <= {0.0, 1.0}
+    kinds = {"limb": 0, "framing": 0, "random": 0}
+    for mask in keep:
+        lost = np.flatnonzero((mask == 0).any(0))
+        frames = np.flatnonzero((mask == 0).any(1))
+        if any(set(lost) == set(limb) for limb in train_lifter.LIMBS) and (np.diff(frames) == 1).all():
+            kinds["limb"] += 1  # one limb, for one unbroken stretch
+        elif set(lost) in (set(train_lifter.BELOW_KNEES), set(train_lifter.BELOW_HIPS)) and len(frames) == rf:
+            kinds["framing"] += 1  # the lower legs out of the frame throughout
+        else:
+            kinds["random"] += 1
+            assert 0.02 < (mask == 0).mean() < 0.4
+    assert all(80 < v < 190 for v in kinds.values()), kinds
+    # every window of a batch lost keypoints: their confidence features are zero
+    x, _ = sampler.batch(32, render_share=0.5)
+    confidence = x[:, 2 * 24 : 3 * 24]  # (n, 24, rf)
+    assert ((confidence == 0).reshape(32, -1).any(1)).all()
+    plain = train_lifter.Sampler([render], mocap, gaussian=0.0, rng=rng)
+    assert (plain.batch(32, render_share=1.0)[0][:, 2 * 24 : 3 * 24] > 0).all()
