@@ -175,3 +175,44 @@ def test_the_window_length_comes_from_the_sidecar(tmp_path):
     model.with_suffix(".json").write_text("{")
     with pytest.raises(SourceError, match="lifter.json"):
         lifting.receptive_field_of(model)
+
+
+def test_the_lifted_pose_is_placed_where_its_projection_meets_the_keypoints():
+    """``placed_projection`` finds each frame's translation: the true pelvis-relative pose,
+    projected from where it was, lands on the keypoints, also with three of them far off."""
+    from videomocap.fitting.monocular import placed_projection
+
+    pixels, camera = held_out_case(30)
+    relative = camera - camera[:, lifting.PELVIS : lifting.PELVIS + 1]
+    kp = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1)
+    kp[:, [9, 15, 16], :2] += np.array([60.0, -45.0])  # a wrist and both ankles far off
+    kp[5, :, 2] = 0.0  # a frame with no keypoints: nothing to place
+    projected = placed_projection(relative, kp, INTRINSICS)
+    assert np.isnan(projected[5]).all()
+    good = np.setdiff1d(np.arange(K), [9, 15, 16])
+    frames = np.setdiff1d(np.arange(30), [5])
+    error = np.linalg.norm(projected[frames][:, good] - pixels[frames][:, good], axis=-1)
+    assert error.max() < 1.0, error.max()  # pixels, at a person ~250 px tall
+    # the three displaced keypoints are where the pose says, not where they were moved
+    np.testing.assert_allclose(projected[frames][:, [9, 15, 16]], pixels[frames][:, [9, 15, 16]], atol=1.0)
+
+
+def test_the_gate_drops_keypoints_the_lifted_pose_puts_elsewhere():
+    """``gated_keypoints``: a keypoint moved by a fifth of the height loses its confidence where
+    the lifted pose disagrees; the others and the positions are untouched."""
+    from videomocap.fitting.monocular import gated_keypoints
+
+    pixels, camera = held_out_case(20)
+    relative = camera - camera[:, lifting.PELVIS : lifting.PELVIS + 1]
+    kp = np.concatenate([pixels, np.full(pixels.shape[:2] + (1,), 0.8)], -1)
+    height = pixels[..., 1].max(1) - pixels[..., 1].min(1)
+    ankle = KEYPOINT_NAMES.index("left_ankle")
+    kp[::2, ankle, 0] += 0.2 * height[::2]  # both ankles on one limb's side, every other frame
+    gated = gated_keypoints(kp, relative, INTRINSICS, gate=0.08)
+    np.testing.assert_array_equal(gated[..., :2], kp[..., :2])
+    assert (gated[::2, ankle, 2] == 0).all() and (gated[1::2, ankle, 2] == 0.8).all()
+    others = np.setdiff1d(np.arange(K), [ankle])
+    assert (gated[:, others, 2] == 0.8).all()
+    # a frame without lifted landmarks gates nothing, not even its displaced ankle
+    relative[4] = np.nan
+    assert (gated_keypoints(kp, relative, INTRINSICS, gate=0.08)[4, :, 2] == 0.8).all()

@@ -16,7 +16,8 @@ Per frame a damped Gauss-Newton minimises (all terms squared and summed)::
   + |dofs - clip(dofs)|^2 / sigma_limit^2                     ASF joint limits
   + contact rows                                              a standing foot keeps still, on the floor
 
-(``s``: ``pixel_std`` times the person's height, ``lift_pixel_std`` in frames with lifted landmarks)
+(``s``: ``pixel_std`` times the person's height, ``lift_pixel_std`` in frames with lifted landmarks;
+offline, keypoints far from the lifted pose's projection are dropped first: ``gated_keypoints``)
 
 over a reduced parameter set (``parameter_map``): fingers, hands, toes and the forearm twist
 are not observable from the 24 keypoints and stay at zero; the three spine bones and the two
@@ -105,6 +106,12 @@ class FitSettings:
     model's own 2D error (0.056 of the height on the val renders) is larger than ``pixel_std``
     (chosen on val with the detector's keypoints, session 11: 0.012 / 0.02 / 0.03 gave PA-MPJPE
     77.5 / 75.3 / 74.9 mm; ground truth + ``corrupt()`` 40.4 / 42.0 mm for 0.012 / 0.02).
+    ``lift_gate`` (offline, with lifted landmarks; 0: off): a keypoint further than this share of
+    the person's height from the lifted pose's projection is not used (``gated_keypoints``): on
+    the val renders the lifted pose's projection is nearer the truth than the detections (2D
+    error 0.052 against 0.059 of the height), and what it flags is mostly a limb's keypoint
+    found on the other limb (chosen on val, session 12: gates 0 / 0.12 / 0.1 / 0.08 / 0.06 / 0.05
+    / 0.04 gave PA-MPJPE 72.7 / 72.8 / 72.3 / 71.8 / 71.4 / 71.8 / 71.5 mm).
     """
 
     pixel_std: float = 0.012
@@ -134,6 +141,7 @@ class FitSettings:
     lift_std: float = 0.04
     lift_robust: float = 3.0
     lift_pixel_std: float = 0.02
+    lift_gate: float = 0.06
 
 
 # Live capture: fewer iterations, a restart every 10th frame and one limb's flip every 5th (never
@@ -949,13 +957,15 @@ def fit_clip(
 
     fitter = fitter_for(skeleton)
     lifted = lifted_landmarks(fitter, keypoints, intrinsics, lifter) if lift else None
-    results = run_fitter(fitter, keypoints, progress=progress, lifted=lifted)
+    observed = gated(fitter, keypoints, lifted, intrinsics)
+    results = run_fitter(fitter, observed, progress=progress, lifted=lifted)
     if estimate_bones:
         depth = np.array([r.landmarks[_NAME["pelvis"], 2] if r.fitted else np.nan for r in results])
         skeleton = bones.estimate_lengths(skeleton, keypoints, depth, intrinsics[0], height_m)
         fitter = fitter_for(skeleton)
         lifted = lifted_landmarks(fitter, keypoints, intrinsics, lifter) if lift else None
-        results = run_fitter(fitter, keypoints, progress=progress, lifted=lifted)
+        observed = gated(fitter, keypoints, lifted, intrinsics)
+        results = run_fitter(fitter, observed, progress=progress, lifted=lifted)
 
     def smoothed(results: list[FrameFit]) -> np.ndarray:
         """The clip's dofs ``(T, D)``: the prior's denoiser over it, or gaps filled without it."""
@@ -984,7 +994,7 @@ def fit_clip(
         standing = contact_model.detect_contacts(feet, floor, fps, fitter.settings.contact_speed)
         anchors = contact_model.contact_anchors(feet, standing, floor, FOOT_POINTS)
         fitter.set_floor(*floor)
-        results = [fitter.refine(r, keypoints[t], anchors[t], lifted=None if lifted is None else lifted[t])
+        results = [fitter.refine(r, observed[t], anchors[t], lifted=None if lifted is None else lifted[t])
                    for t, r in enumerate(results)]
         camera_dofs = smoothed(results)
         if foot_lock:
@@ -1011,6 +1021,72 @@ def lifted_landmarks(fitter: MonocularFitter, keypoints: np.ndarray, intrinsics,
         return None
     torso = np.linalg.norm(points[ok][:, list(TORSO[:2])].mean(1) - points[ok][:, list(TORSO[2:])].mean(1), axis=1)
     return points * (fitter._torso_m / max(float(np.median(torso)), 1e-3))
+
+
+def placed_projection(lifted: np.ndarray, keypoints: np.ndarray, intrinsics, min_confidence: float = 0.2,
+                      iterations: int = 10) -> np.ndarray:
+    """The pelvis-relative lifted landmarks ``(T, K, 3)`` (camera frame, metres) placed in front of
+    the camera and projected: ``(T, K, 2)`` pixels, NaN in frames without lifted landmarks or
+    confident keypoints. Each frame's translation is the Cauchy-robust least-squares fit of the
+    projection to the confident keypoints ``(T, K, 3)`` (Gauss-Newton from the depth at which
+    the two spreads match, the residuals in units of 5 % of the person's height)."""
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    lifted = np.asarray(lifted, dtype=np.float64)
+    kp = np.nan_to_num(np.asarray(keypoints, dtype=np.float64), nan=0.0)
+    w0 = ((kp[..., 2] >= min_confidence) & np.isfinite(lifted).all(-1)).astype(np.float64)  # (T, K)
+    usable = w0.sum(1) >= 3
+    X = np.nan_to_num(lifted)
+    scale = np.array([0.05 * person_height_px(k, min_confidence) for k in kp])  # (T,)
+    n = np.maximum(w0.sum(1), 1.0)
+    uv_mean = (kp[..., :2] * w0[..., None]).sum(1) / n[:, None]
+    X_mean = (X * w0[..., None]).sum(1) / n[:, None]
+    spread_px = np.sqrt(((kp[..., :2] - uv_mean[:, None]) ** 2 * w0[..., None]).sum((1, 2)) / n)
+    spread_m = np.sqrt(((X[..., :2] - X_mean[:, None, :2]) ** 2 * w0[..., None]).sum((1, 2)) / n)
+    tz = 0.5 * (fx + fy) * spread_m / np.maximum(spread_px, 1.0) - X_mean[:, 2]
+    t = np.stack([(uv_mean[:, 0] - cx) / fx * (tz + X_mean[:, 2]) - X_mean[:, 0],
+                  (uv_mean[:, 1] - cy) / fy * (tz + X_mean[:, 2]) - X_mean[:, 1], tz], axis=1)
+    for _ in range(iterations):
+        Y = X + t[:, None]
+        z = np.maximum(Y[..., 2], 0.1)
+        r = np.stack([fx * Y[..., 0] / z + cx, fy * Y[..., 1] / z + cy], -1) - kp[..., :2]  # (T, K, 2)
+        w = w0 / (1.0 + (np.linalg.norm(r, axis=-1) / scale[:, None]) ** 2)  # Cauchy IRLS weights
+        J = np.zeros(r.shape + (3,))
+        J[..., 0, 0] = fx / z
+        J[..., 1, 1] = fy / z
+        J[..., 0, 2] = -fx * Y[..., 0] / z**2
+        J[..., 1, 2] = -fy * Y[..., 1] / z**2
+        H = np.einsum("tk,tkai,tkaj->tij", w, J, J) + 1e-9 * np.eye(3)
+        g = np.einsum("tk,tkai,tka->ti", w, J, r)
+        t = t - np.linalg.solve(H, g[..., None])[..., 0]
+    Y = X + t[:, None]
+    z = np.maximum(Y[..., 2], 0.1)
+    out = np.stack([fx * Y[..., 0] / z + cx, fy * Y[..., 1] / z + cy], -1)
+    out[~usable] = np.nan
+    out[~np.isfinite(lifted).all(-1)] = np.nan
+    return out
+
+
+def gated(fitter: MonocularFitter, keypoints: np.ndarray, lifted: np.ndarray | None, intrinsics) -> np.ndarray:
+    """The keypoints ``fitter`` fits: ``gated_keypoints`` at its ``lift_gate``, or ``keypoints``
+    themselves without lifted landmarks or with the gate off."""
+    s = fitter.settings
+    if lifted is None or s.lift_gate <= 0:
+        return keypoints
+    return gated_keypoints(keypoints, lifted, intrinsics, s.lift_gate, s.min_confidence)
+
+
+def gated_keypoints(keypoints: np.ndarray, lifted: np.ndarray, intrinsics, gate: float,
+                    min_confidence: float = 0.2) -> np.ndarray:
+    """``keypoints`` ``(T, K, 3)`` with the confidence of each keypoint set to 0 where it lies more
+    than ``gate`` of the person's height from the lifted pose's projection
+    (``placed_projection``): detections that the lifting network, reading the whole window,
+    puts elsewhere (mostly both ankles or both wrists found on one limb)."""
+    kp = np.array(keypoints, dtype=np.float64, copy=True)
+    projected = placed_projection(lifted, kp, intrinsics, min_confidence)
+    height = np.array([person_height_px(k, min_confidence) for k in np.nan_to_num(kp, nan=0.0)])
+    off = np.linalg.norm(projected - kp[..., :2], axis=-1) / height[:, None]
+    kp[..., 2] = np.where(np.isfinite(off) & (off > gate), 0.0, kp[..., 2])
+    return kp
 
 
 def _lock_feet(fitter: MonocularFitter, camera_dofs: np.ndarray, floor, fps: float) -> np.ndarray:
