@@ -216,3 +216,11 @@ def test_the_gate_drops_keypoints_the_lifted_pose_puts_elsewhere():
     # a frame without lifted landmarks gates nothing, not even its displaced ankle
     relative[4] = np.nan
     assert (gated_keypoints(kp, relative, INTRINSICS, gate=0.08)[4, :, 2] == 0.8).all()
+
+
+def test_unliftable_frames_borrow_the_nearest_liftable_frame():
+    ok = np.array([0, 0, 1, 0, 0, 0, 1, 0, 0, 1, 0], bool)
+    # written out: before the first the first, after the last the last, between two the nearer
+    # (the earlier on a tie: frame 4 is 2 from both 2 and 6)
+    np.testing.assert_array_equal(lifting.nearest_true(ok), [2, 2, 2, 2, 2, 6, 6, 6, 9, 9, 9])
+    np.testing.assert_array_equal(lifting.nearest_true(np.ones(4, bool)), np.arange(4))

@@ -85,6 +85,16 @@ def windows_padded(rows: np.ndarray, receptive_field: int = RECEPTIVE_FIELD) -> 
     return np.concatenate([np.repeat(rows[:1], pad, 0), rows, np.repeat(rows[-1:], pad, 0)], axis=0)
 
 
+def nearest_true(ok: np.ndarray) -> np.ndarray:
+    """``(T,)`` for each frame the index of the nearest frame where ``ok`` holds (the earlier one
+    on a tie; itself where it holds). ``ok`` must hold somewhere."""
+    good = np.flatnonzero(ok)
+    frames = np.arange(len(ok))
+    after = good[np.clip(np.searchsorted(good, frames), 0, len(good) - 1)]
+    before = good[np.clip(np.searchsorted(good, frames, side="right") - 1, 0, len(good) - 1)]
+    return np.where(np.abs(frames - before) <= np.abs(after - frames), before, after)
+
+
 def receptive_field_of(path: str | Path) -> int:
     """The window length of the model at ``path``: its sidecar's ``receptive_field`` (an odd
     number of frames; ``3 ** (blocks + 1)`` for ``train_lifter.py``'s models), or
@@ -132,10 +142,7 @@ class Lifter:
         rows, ok = features(keypoints, intrinsics)
         if not ok.any():
             return np.full((len(rows), N_KEYPOINTS, 3), np.nan), ok
-        # frames without enough keypoints take their nearest liftable neighbour's input
-        good = np.flatnonzero(ok)
-        nearest = good[np.clip(np.searchsorted(good, np.arange(len(rows))), 0, len(good) - 1)]
-        rows = rows[nearest]
+        rows = rows[nearest_true(ok)]  # frames without enough keypoints: their nearest liftable neighbour's input
         out = self._run(rows)
         if self.flip:
             out = 0.5 * (out + mirrored_output(self._run(mirrored(rows))))

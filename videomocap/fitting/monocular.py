@@ -956,14 +956,15 @@ def fit_clip(
         return MonocularFitter(Body.from_skeleton(skel), intrinsics, fps, bound, settings)
 
     fitter = fitter_for(skeleton)
-    lifted = lifted_landmarks(fitter, keypoints, intrinsics, lifter) if lift else None
+    raw_lift = lift_clip(keypoints, intrinsics, lifter) if lift else None
+    lifted = scaled_to_body(fitter, raw_lift)
     observed = gated(fitter, keypoints, lifted, intrinsics)
     results = run_fitter(fitter, observed, progress=progress, lifted=lifted)
     if estimate_bones:
         depth = np.array([r.landmarks[_NAME["pelvis"], 2] if r.fitted else np.nan for r in results])
         skeleton = bones.estimate_lengths(skeleton, keypoints, depth, intrinsics[0], height_m)
         fitter = fitter_for(skeleton)
-        lifted = lifted_landmarks(fitter, keypoints, intrinsics, lifter) if lift else None
+        lifted = scaled_to_body(fitter, raw_lift)  # the same lift, rescaled to the new body
         observed = gated(fitter, keypoints, lifted, intrinsics)
         results = run_fitter(fitter, observed, progress=progress, lifted=lifted)
 
@@ -1008,8 +1009,14 @@ def fit_clip(
 
 def lifted_landmarks(fitter: MonocularFitter, keypoints: np.ndarray, intrinsics, lifter=None) -> np.ndarray | None:
     """The lifting network's pelvis-relative camera-frame landmarks ``(T, K, 3)`` for the clip,
-    scaled to ``fitter``'s body (the median torso length over the clip matched to the body's),
-    NaN where a frame could not be lifted; None when no lifting model is shipped."""
+    scaled to ``fitter``'s body (``scaled_to_body``), NaN where a frame could not be lifted;
+    None when no lifting model is shipped."""
+    return scaled_to_body(fitter, lift_clip(keypoints, intrinsics, lifter))
+
+
+def lift_clip(keypoints: np.ndarray, intrinsics, lifter=None) -> tuple[np.ndarray, np.ndarray] | None:
+    """``lifter.lift`` (default: the shipped model) of the clip's keypoints: ``(T, K, 3)``
+    landmarks and ``(T,)`` lifted frames; None without a model or without a liftable frame."""
     from videomocap.fitting import lifting
 
     if lifter is None:
@@ -1017,8 +1024,15 @@ def lifted_landmarks(fitter: MonocularFitter, keypoints: np.ndarray, intrinsics,
             return None
         lifter = lifting.shipped()
     points, ok = lifter.lift(keypoints, intrinsics)
-    if not ok.any():
+    return (points, ok) if ok.any() else None
+
+
+def scaled_to_body(fitter: MonocularFitter, lift: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
+    """``lift_clip``'s landmarks scaled to ``fitter``'s body: the median torso length over the
+    clip matched to the body's (None stays None)."""
+    if lift is None:
         return None
+    points, ok = lift
     torso = np.linalg.norm(points[ok][:, list(TORSO[:2])].mean(1) - points[ok][:, list(TORSO[2:])].mean(1), axis=1)
     return points * (fitter._torso_m / max(float(np.median(torso)), 1e-3))
 
@@ -1109,8 +1123,6 @@ def _lock_feet(fitter: MonocularFitter, camera_dofs: np.ndarray, floor, fps: flo
 
 def _fill_gaps(dofs: np.ndarray, fitted: np.ndarray) -> np.ndarray:
     """Unfitted frames take the nearest fitted frame's dofs (so every AMC frame is a pose)."""
-    good = np.flatnonzero(fitted)
-    nearest = good[np.clip(np.searchsorted(good, np.arange(len(dofs))), 0, len(good) - 1)]
-    earlier = good[np.clip(np.searchsorted(good, np.arange(len(dofs))) - 1, 0, len(good) - 1)]
-    pick = np.where(np.abs(earlier - np.arange(len(dofs))) < np.abs(nearest - np.arange(len(dofs))), earlier, nearest)
-    return dofs[pick]
+    from videomocap.fitting.lifting import nearest_true
+
+    return dofs[nearest_true(fitted)]
