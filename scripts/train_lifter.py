@@ -116,6 +116,64 @@ def grow_from(model, state: dict) -> int:
     return len(new)
 
 
+def unfold_onnx(model, path: Path, x: np.ndarray) -> dict:
+    """Load a lifter that ``export`` wrote (each batch norm folded into its convolution) into
+    ``model`` (the same width and blocks), so that a run can go on from the shipped
+    ``models/lifter.onnx`` when the checkpoint it came from is gone. A folded layer ``W * x + b``
+    becomes the convolution ``W`` and a batch norm whose running mean and variance are those of
+    ``W * x`` on ``x`` (a batch of training windows) and whose scale and shift give ``W * x + b``
+    back: the network computes what the ONNX model does, exactly in eval mode, and in training
+    mode on batches like ``x``. Returns the model's sidecar (its provenance)."""
+    import onnx
+    import torch
+    from onnx import numpy_helper
+
+    graph = onnx.load(str(path)).graph
+    arrays = {i.name: np.array(numpy_helper.to_array(i)) for i in graph.initializer}
+    convs = [n for n in graph.node if n.op_type == "Conv"]
+    layers = [(model.expand, model.expand_bn)]
+    for i in range(len(model.convs)):
+        layers += [(model.convs[i], model.bns[i]), (model.points[i], model.point_bns[i])]
+    if len(convs) != len(layers) + 1:
+        raise ValueError(f"{path}: {len(convs)} convolutions, "
+                         f"a lifter of {len(model.convs)} blocks has {len(layers) + 1}")
+    folded = [(arrays[n.input[1]], arrays[n.input[2]]) for n in convs]
+    for (conv, bn), (weight, bias) in zip(layers, folded[:-1], strict=True):
+        if tuple(conv.weight.shape) != weight.shape:
+            raise ValueError(f"{path}: a {weight.shape} convolution where this model has {tuple(conv.weight.shape)}")
+        with torch.no_grad():  # first the identity with the folded shift: eval mode computes W * x + b
+            conv.weight.copy_(torch.from_numpy(weight))
+            bn.running_mean.zero_()
+            bn.running_var.fill_(1.0 - bn.eps)
+            bn.weight.fill_(1.0)
+            bn.bias.copy_(torch.from_numpy(bias))
+    with torch.no_grad():
+        model.shrink.weight.copy_(torch.from_numpy(folded[-1][0]))
+        model.shrink.bias.copy_(torch.from_numpy(folded[-1][1]))
+    stats = {}
+
+    def keep(bn):
+        def hook(_module, inputs):
+            stats[bn] = (inputs[0].mean(dim=(0, 2)), inputs[0].var(dim=(0, 2), unbiased=False))
+        return hook
+
+    hooks = [bn.register_forward_pre_hook(keep(bn)) for _, bn in layers]
+    model.eval()
+    with torch.no_grad():
+        model(torch.from_numpy(x.astype(np.float32)))
+        for _, bn in layers:
+            mean, var = stats[bn]
+            bn.bias.add_(mean)  # (W x - mean) / sqrt(var + eps) * sqrt(var + eps) + b + mean = W x + b
+            bn.weight.copy_(torch.sqrt(var + bn.eps))
+            bn.running_mean.copy_(mean)
+            bn.running_var.copy_(var)
+    for hook in hooks:
+        hook.remove()
+    model.train()
+    sidecar = path.with_suffix(".json")
+    return json.loads(sidecar.read_text()) if sidecar.exists() else {}
+
+
 # ------------------------------------------------------------------ data
 
 
@@ -369,14 +427,22 @@ def train(args) -> int:
           f"{len(mocap)} mocap chunks ({sum(len(m['pixels']) for m in mocap)} frames), {len(cases)} val clips",
           file=sys.stderr, flush=True)
     model = build_model(args.channels, args.dropout, N_FEATURES, 3 * N_KEYPOINTS, args.blocks)
-    if args.init is not None:  # go on from an earlier run (same width, as many blocks or fewer), a new cosine cycle
+    sampler = Sampler(renders, mocap, args.gaussian, rng, model.receptive_field, args.drop)
+    config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
+    if args.init is not None and args.init.suffix == ".onnx":  # an exported lifter, its checkpoint gone
+        sidecar = unfold_onnx(model, args.init, sampler.batch(2048, 1.0 - args.mocap_share)[0])
+        training = sidecar.get("training", {})
+        config["init_from"] = {"checkpoint": str(args.init), "sha256": sidecar.get("sha256"),
+                               "command": training.get("command"), "val": sidecar.get("measured", {}).get("val"),
+                               "started_from": training.get("started_from", [])}
+        print(f"from {args.init} (batch norms unfolded), receptive field {model.receptive_field}",
+              file=sys.stderr, flush=True)
+    elif args.init is not None:  # go on from an earlier run (same width, as many blocks or fewer), a new cosine cycle
         grown = grow_from(model, torch.load(args.init, map_location="cpu", weights_only=False)["model"])
         print(f"from {args.init}: {grown} new block(s), receptive field {model.receptive_field}",
               file=sys.stderr, flush=True)
-    sampler = Sampler(renders, mocap, args.gaussian, rng, model.receptive_field, args.drop)
     optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     args.output.mkdir(parents=True, exist_ok=True)
-    config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
     log = []
 
     def checkpoint(result: dict, best: float | None) -> float:
@@ -445,6 +511,11 @@ def started_from(config: dict) -> list[dict]:
 
     chain = []
     while config.get("init"):
+        if config.get("init_from"):  # an exported lifter: its sidecar's chain, recorded when training began
+            origin = config["init_from"]
+            chain.append({k: origin[k] for k in ("checkpoint", "sha256", "command", "val")})
+            chain.extend(origin["started_from"][::-1])
+            break
         path = Path(config["init"])
         if not path.exists():
             chain.append({"checkpoint": str(path), "note": "not on this machine"})
@@ -534,7 +605,8 @@ def main(argv=None) -> int:
     parser.add_argument("--eval-minutes", type=float, default=2.0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--init", type=Path, default=None, metavar="CHECKPOINT", help="start from this checkpoint")
+    parser.add_argument("--init", type=Path, default=None, metavar="CHECKPOINT",
+                        help="start from this checkpoint, or from an exported .onnx (models/lifter.onnx)")
     parser.add_argument("-o", "--output", type=Path, default=Path("build/lift/run"))
     parser.add_argument("--export", type=Path, default=None, metavar="CHECKPOINT",
                         help="export CHECKPOINT to models/lifter.onnx (+ sidecar) instead of training")

@@ -197,3 +197,50 @@ def test_keypoint_dropout_takes_keypoints_away_as_occlusion_or_framing_would():
     assert ((confidence == 0).reshape(32, -1).any(1)).all()
     plain = train_lifter.Sampler([render], mocap, gaussian=0.0, rng=rng)
     assert (plain.batch(32, render_share=1.0)[0][:, 2 * 24 : 3 * 24] > 0).all()
+
+
+def test_an_exported_lifter_unfolds_back_into_a_trainable_network(tmp_path):
+    """``--init models/lifter.onnx``: the export folds each batch norm into its convolution;
+    unfolded, the network computes the ONNX model's answer in eval mode, and in training mode
+    (batch statistics) on the batch it was unfolded with, and its provenance goes on."""
+    import onnxruntime as ort
+    import train_lifter
+
+    model = trained_looking_model(3, blocks=2)
+    config = {"channels": 32, "dropout": 0.25, "renders": "r", "minutes": 1, "lr": 1e-3, "batch": 8,
+              "mocap_share": 0.5, "gaussian": 0.3, "bodies": 1, "seed": 0, "output": "runX"}
+    checkpoint = tmp_path / "best.pt"
+    torch.save({"model": model.state_dict(), "config": config, "val": {"pa_mm": 7.0}}, checkpoint)
+    onnx = tmp_path / "lifter.onnx"
+    assert train_lifter.export(checkpoint, onnx) == 0
+    session = ort.InferenceSession(str(onnx), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(4)
+    batch = rng.normal(size=(64, lifting.N_FEATURES, 27)).astype(np.float32)
+
+    fresh = train_lifter.build_model(32, 0.0, lifting.N_FEATURES, 3 * lifting.N_KEYPOINTS, 2)
+    sidecar = train_lifter.unfold_onnx(fresh, onnx, batch)
+    assert sidecar["measured"]["val"]["pa_mm"] == 7.0
+    rows = rng.normal(size=(40, lifting.N_FEATURES)).astype(np.float32)
+    x = lifting.windows_padded(rows).T[None]
+    expected = session.run(None, {"features": x})[0]
+    fresh.eval()
+    fresh.strided = False
+    with torch.no_grad():
+        np.testing.assert_allclose(fresh(torch.from_numpy(x)).numpy(), expected, atol=1e-4)
+        fresh.strided = True
+        fresh.train()  # batch statistics: those the running ones were taken from
+        trained = fresh(torch.from_numpy(batch)).numpy()
+    by_window = np.stack([session.run(None, {"features": w[None]})[0][0] for w in batch])
+    np.testing.assert_allclose(trained, by_window, atol=1e-4)
+    # a different, fresh model is not already the ONNX answer (the check above can fail)
+    other = train_lifter.build_model(32, 0.0, lifting.N_FEATURES, 3 * lifting.N_KEYPOINTS, 2).eval()
+    with torch.no_grad():
+        assert np.abs(other(torch.from_numpy(batch)).numpy() - by_window).max() > 1e-2
+
+    # a run that went on from the ONNX file names it, and the chain before it, in its sidecar
+    config = dict(config, init=str(onnx), output="runY",
+                  init_from={"checkpoint": str(onnx), "sha256": sidecar["sha256"], "command": "c",
+                             "val": {"pa_mm": 7.0}, "started_from": [{"checkpoint": "runW/best.pt"}]})
+    chain = train_lifter.started_from(config)
+    assert [c["checkpoint"] for c in chain] == ["runW/best.pt", str(onnx)]
+    assert chain[1]["sha256"] == sidecar["sha256"]
