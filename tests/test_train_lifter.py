@@ -31,6 +31,22 @@ def trained_looking_model(seed: int = 0, blocks: int = 2):
     return model.eval()
 
 
+CONFIG = {"channels": 32, "dropout": 0.25, "renders": "r", "minutes": 1, "lr": 1e-3, "batch": 8,
+          "mocap_share": 0.5, "gaussian": 0.3, "bodies": 1, "seed": 0, "output": "o"}
+
+
+def exported(tmp_path, model, val_pa: float = 1.0, **config) -> Path:
+    """``model`` saved as a checkpoint (``CONFIG`` with ``config``) and exported by
+    ``train_lifter.export``: the ONNX file's path."""
+    import train_lifter
+
+    checkpoint = tmp_path / "best.pt"
+    torch.save({"model": model.state_dict(), "config": dict(CONFIG, **config), "val": {"pa_mm": val_pa}}, checkpoint)
+    onnx = tmp_path / "lifter.onnx"
+    assert train_lifter.export(checkpoint, onnx) == 0
+    return onnx
+
+
 @pytest.mark.parametrize("blocks, receptive_field", [(2, 27), (3, 81)])
 def test_strided_training_form_equals_the_dilated_form_at_every_frame(blocks, receptive_field):
     model = trained_looking_model(blocks=blocks)
@@ -69,15 +85,9 @@ def test_a_grown_model_computes_what_the_smaller_one_did_at_its_window_centre():
 
 def test_export_matches_torch_and_writes_its_sidecar(tmp_path):
     import onnxruntime as ort
-    import train_lifter
 
     model = trained_looking_model(1)
-    config = {"channels": 32, "dropout": 0.25, "renders": "r", "minutes": 1, "lr": 1e-3, "batch": 8,
-              "mocap_share": 0.5, "gaussian": 0.3, "bodies": 1, "seed": 0, "output": "o"}
-    checkpoint = tmp_path / "best.pt"
-    torch.save({"model": model.state_dict(), "config": config, "val": {"pa_mm": 1.0}}, checkpoint)
-    onnx = tmp_path / "lifter.onnx"
-    assert train_lifter.export(checkpoint, onnx) == 0
+    onnx = exported(tmp_path, model)
     sidecar = json.loads(onnx.with_suffix(".json").read_text())
     assert sidecar["input"]["shape"][1] == lifting.N_FEATURES and "CMU" in sidecar["training"]["data"]
     assert sidecar["receptive_field"] == 27 == lifting.receptive_field_of(onnx)
@@ -122,15 +132,9 @@ def test_training_windows_stay_in_their_sequence_and_carry_the_donors_errors():
 
 def test_an_81_frame_export_runs_at_its_own_window_in_the_runtime(tmp_path):
     import onnxruntime as ort
-    import train_lifter
 
     model = trained_looking_model(2, blocks=3)
-    config = {"channels": 32, "dropout": 0.25, "renders": "r", "minutes": 1, "lr": 1e-3, "batch": 8,
-              "mocap_share": 0.5, "gaussian": 0.3, "bodies": 1, "seed": 0, "output": "o", "blocks": 3}
-    checkpoint = tmp_path / "best.pt"
-    torch.save({"model": model.state_dict(), "config": config, "val": {"pa_mm": 1.0}}, checkpoint)
-    onnx = tmp_path / "lifter.onnx"
-    assert train_lifter.export(checkpoint, onnx) == 0
+    onnx = exported(tmp_path, model, blocks=3)
     sidecar = json.loads(onnx.with_suffix(".json").read_text())
     assert sidecar["receptive_field"] == 81 and sidecar["input"]["shape"][2] == "T + 80"
     assert "--blocks 3" in sidecar["training"]["command"]
@@ -207,12 +211,7 @@ def test_an_exported_lifter_unfolds_back_into_a_trainable_network(tmp_path):
     import train_lifter
 
     model = trained_looking_model(3, blocks=2)
-    config = {"channels": 32, "dropout": 0.25, "renders": "r", "minutes": 1, "lr": 1e-3, "batch": 8,
-              "mocap_share": 0.5, "gaussian": 0.3, "bodies": 1, "seed": 0, "output": "runX"}
-    checkpoint = tmp_path / "best.pt"
-    torch.save({"model": model.state_dict(), "config": config, "val": {"pa_mm": 7.0}}, checkpoint)
-    onnx = tmp_path / "lifter.onnx"
-    assert train_lifter.export(checkpoint, onnx) == 0
+    onnx = exported(tmp_path, model, val_pa=7.0, output="runX")
     session = ort.InferenceSession(str(onnx), providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(4)
     batch = rng.normal(size=(64, lifting.N_FEATURES, 27)).astype(np.float32)
@@ -238,7 +237,7 @@ def test_an_exported_lifter_unfolds_back_into_a_trainable_network(tmp_path):
         assert np.abs(other(torch.from_numpy(batch)).numpy() - by_window).max() > 1e-2
 
     # a run that went on from the ONNX file names it, and the chain before it, in its sidecar
-    config = dict(config, init=str(onnx), output="runY",
+    config = dict(CONFIG, init=str(onnx), output="runY",
                   init_from={"checkpoint": str(onnx), "sha256": sidecar["sha256"], "command": "c",
                              "val": {"pa_mm": 7.0}, "started_from": [{"checkpoint": "runW/best.pt"}]})
     chain = train_lifter.started_from(config)
