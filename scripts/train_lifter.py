@@ -123,7 +123,8 @@ def unfold_onnx(model, path: Path, x: np.ndarray) -> dict:
     becomes the convolution ``W`` and a batch norm whose running mean and variance are those of
     ``W * x`` on ``x`` (a batch of training windows) and whose scale and shift give ``W * x + b``
     back: the network computes what the ONNX model does, exactly in eval mode, and in training
-    mode on batches like ``x``. Returns the model's sidecar (its provenance)."""
+    mode on batches like ``x``. Returns its provenance from its sidecar, as ``started_from``
+    reads it back: ``checkpoint``, ``sha256``, ``command``, ``val`` and the chain before it."""
     import onnx
     import torch
     from onnx import numpy_helper
@@ -170,8 +171,11 @@ def unfold_onnx(model, path: Path, x: np.ndarray) -> dict:
     for hook in hooks:
         hook.remove()
     model.train()
-    sidecar = path.with_suffix(".json")
-    return json.loads(sidecar.read_text()) if sidecar.exists() else {}
+    sidecar_path = path.with_suffix(".json")
+    sidecar = json.loads(sidecar_path.read_text()) if sidecar_path.exists() else {}
+    training = sidecar.get("training", {})
+    return {"checkpoint": str(path), "sha256": sidecar.get("sha256"), "command": training.get("command"),
+            "val": sidecar.get("measured", {}).get("val"), "started_from": training.get("started_from", [])}
 
 
 # ------------------------------------------------------------------ data
@@ -430,11 +434,7 @@ def train(args) -> int:
     sampler = Sampler(renders, mocap, args.gaussian, rng, model.receptive_field, args.drop)
     config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
     if args.init is not None and args.init.suffix == ".onnx":  # an exported lifter, its checkpoint gone
-        sidecar = unfold_onnx(model, args.init, sampler.batch(2048, 1.0 - args.mocap_share)[0])
-        training = sidecar.get("training", {})
-        config["init_from"] = {"checkpoint": str(args.init), "sha256": sidecar.get("sha256"),
-                               "command": training.get("command"), "val": sidecar.get("measured", {}).get("val"),
-                               "started_from": training.get("started_from", [])}
+        config["init_from"] = unfold_onnx(model, args.init, sampler.batch(2048, 1.0 - args.mocap_share)[0])
         print(f"from {args.init} (batch norms unfolded), receptive field {model.receptive_field}",
               file=sys.stderr, flush=True)
     elif args.init is not None:  # go on from an earlier run (same width, as many blocks or fewer), a new cosine cycle

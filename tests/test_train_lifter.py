@@ -217,8 +217,10 @@ def test_an_exported_lifter_unfolds_back_into_a_trainable_network(tmp_path):
     batch = rng.normal(size=(64, lifting.N_FEATURES, 27)).astype(np.float32)
 
     fresh = train_lifter.build_model(32, 0.0, lifting.N_FEATURES, 3 * lifting.N_KEYPOINTS, 2)
-    sidecar = train_lifter.unfold_onnx(fresh, onnx, batch)
-    assert sidecar["measured"]["val"]["pa_mm"] == 7.0
+    origin = train_lifter.unfold_onnx(fresh, onnx, batch)
+    sidecar = json.loads(onnx.with_suffix(".json").read_text())
+    assert origin["val"]["pa_mm"] == 7.0 and origin["sha256"] == sidecar["sha256"]
+    assert origin["command"] == sidecar["training"]["command"]
     rows = rng.normal(size=(40, lifting.N_FEATURES)).astype(np.float32)
     x = lifting.windows_padded(rows).T[None]
     expected = session.run(None, {"features": x})[0]
@@ -237,9 +239,8 @@ def test_an_exported_lifter_unfolds_back_into_a_trainable_network(tmp_path):
         assert np.abs(other(torch.from_numpy(batch)).numpy() - by_window).max() > 1e-2
 
     # a run that went on from the ONNX file names it, and the chain before it, in its sidecar
-    config = dict(CONFIG, init=str(onnx), output="runY",
-                  init_from={"checkpoint": str(onnx), "sha256": sidecar["sha256"], "command": "c",
-                             "val": {"pa_mm": 7.0}, "started_from": [{"checkpoint": "runW/best.pt"}]})
+    origin["started_from"] = [{"checkpoint": "runW/best.pt"}]  # as if the exported run had gone on from one
+    config = dict(CONFIG, init=str(onnx), output="runY", init_from=origin)
     chain = train_lifter.started_from(config)
     assert [c["checkpoint"] for c in chain] == ["runW/best.pt", str(onnx)]
     assert chain[1]["sha256"] == sidecar["sha256"]
