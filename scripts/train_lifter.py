@@ -12,7 +12,9 @@ Training data, CMU train split only (never the bench's val clips or the test sub
 
 Windows of the receptive field (27 frames with ``--blocks 2``, 81 with 3; ``--init`` from a
 run with fewer blocks grows it, ``grow_from``), the centre frame's pelvis-relative camera-frame
-landmarks as the target, mirrored half the time; loss: the mean per-landmark distance. The network trains in its strided
+landmarks as the target (``--future F``: the frame F frames before the window's end; 0 trains
+the causal lifter of live capture, exported to ``models/lifter_live.onnx``), mirrored half the
+time; loss: the mean per-landmark distance. The network trains in its strided
 form (VideoPose3D's trick: the same weights, one output per window) and is exported in its
 dilated form (any length). Selection: the PA-MPJPE of the 24 landmarks on the renders of the
 bench's val clips through the keypoint model (``build/bench_capture/renders``, made by
@@ -22,6 +24,8 @@ bench's val clips through the keypoint model (``build/bench_capture/renders``, m
     .venv/bin/python scripts/train_lifter.py --renders build/lift/data,build/lift/data_seed3 --blocks 3 \
         --init build/lift/run1/best.pt --minutes 40 -o build/lift/run2   (81 frames, grown from run1)
     .venv/bin/python scripts/train_lifter.py --export build/lift/run1/best.pt   (-> models/lifter.onnx + .json)
+    .venv/bin/python scripts/train_lifter.py --renders build/lift/data --blocks 3 --future 0 \
+        --init models/lifter.onnx --minutes 30 -o build/lift/live   (causal; --export -> models/lifter_live.onnx)
 """
 
 from __future__ import annotations
@@ -279,10 +283,11 @@ class Sampler:
     (a window never crosses a sequence's end: its ends repeat, as at run time)."""
 
     def __init__(self, renders: list[dict], mocap: list[dict], gaussian: float, rng: np.random.Generator,
-                 receptive_field: int = RF, drop: float = 0.0):
+                 receptive_field: int = RF, drop: float = 0.0, future: int | None = None):
         from videomocap.fitting.lifting import PELVIS, features
 
         self.rng, self.gaussian, self.rf, self.drop = rng, gaussian, int(receptive_field), float(drop)
+        self.future = self.rf // 2 if future is None else int(future)  # frames of a window after its target
         self.render = self._flat(renders)
         d = self.render
         h = height_px(d["pixels"])[:, None, None]
@@ -306,11 +311,12 @@ class Sampler:
         return out
 
     def _pick(self, flat: dict, n: int):
-        """``(n, rf)`` flat frame indices of random windows and ``(n,)`` their centres."""
+        """``(n, rf)`` flat frame indices of random windows and ``(n,)`` their targets (``future``
+        frames before each window's end)."""
         which = self.rng.integers(len(flat["lengths"]), size=n)
         lengths = flat["lengths"][which]
         t = (self.rng.random(n) * lengths).astype(int)
-        local = np.clip(t[:, None] + np.arange(self.rf)[None] - self.rf // 2, 0, lengths[:, None] - 1)
+        local = np.clip(t[:, None] + np.arange(self.rf)[None] - (self.rf - 1 - self.future), 0, lengths[:, None] - 1)
         base = flat["starts"][which][:, None]
         return base + local, base[:, 0] + t
 
@@ -389,7 +395,7 @@ class Sampler:
         return x.transpose(0, 2, 1).astype(np.float32), y.astype(np.float32)
 
 
-def evaluate(model, cases: list[dict]) -> dict:
+def evaluate(model, cases: list[dict], future: int | None = None) -> dict:
     import torch
 
     from videomocap.fitting.lifting import PELVIS, features, mirrored, mirrored_output, windows_padded
@@ -403,7 +409,7 @@ def evaluate(model, cases: list[dict]) -> dict:
             rows, ok = features(case["detected"], case["intrinsics"])
 
             def run(r):
-                x = torch.from_numpy(windows_padded(r, model.receptive_field).T[None].astype(np.float32))
+                x = torch.from_numpy(windows_padded(r, model.receptive_field, future).T[None].astype(np.float32))
                 return model(x)[0].numpy().T.reshape(len(r), 24, 3)
 
             out = 0.5 * (run(rows) + mirrored_output(run(mirrored(rows))))
@@ -431,7 +437,10 @@ def train(args) -> int:
           f"{len(mocap)} mocap chunks ({sum(len(m['pixels']) for m in mocap)} frames), {len(cases)} val clips",
           file=sys.stderr, flush=True)
     model = build_model(args.channels, args.dropout, N_FEATURES, 3 * N_KEYPOINTS, args.blocks)
-    sampler = Sampler(renders, mocap, args.gaussian, rng, model.receptive_field, args.drop)
+    if args.future is not None and not 0 <= args.future <= model.receptive_field // 2:
+        raise SystemExit(f"--future must be in [0, {model.receptive_field // 2}] "
+                         f"for a window of {model.receptive_field}")
+    sampler = Sampler(renders, mocap, args.gaussian, rng, model.receptive_field, args.drop, args.future)
     config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
     if args.init is not None and args.init.suffix == ".onnx":  # an exported lifter, its checkpoint gone
         config["init_from"] = unfold_onnx(model, args.init, sampler.batch(2048, 1.0 - args.mocap_share)[0])
@@ -479,11 +488,11 @@ def train(args) -> int:
                   file=sys.stderr, flush=True)
         if elapsed / 60 >= next_eval or time.time() - start > total:
             next_eval += args.eval_minutes
-            result = evaluate(model, cases)
+            result = evaluate(model, cases, args.future)
             result.update(step=step, minutes=round(elapsed / 60, 1), loss_mm=round(1000 * loss.item(), 1))
             print(json.dumps(result), file=sys.stderr, flush=True)
             best = checkpoint(result, best)
-    result = evaluate(model, cases)
+    result = evaluate(model, cases, args.future)
     result.update(step=step, minutes=round((time.time() - start) / 60, 1))
     checkpoint(result, best)
     (args.output / "log.json").write_text(json.dumps(log, indent=1))
@@ -500,6 +509,7 @@ def command_of(config: dict) -> str:
         f"--bodies {config['bodies']} --seed {config['seed']} -o {config['output']}"
         + (f" --blocks {config['blocks']}" if config.get("blocks", 2) != 2 else "")
         + (f" --drop {config['drop']}" if config.get("drop", 0.0) else "")
+        + (f" --future {config['future']}" if config.get("future") is not None else "")
         + (f" --init {config['init']}" if config.get("init") else "")
     )
 
@@ -526,7 +536,15 @@ def started_from(config: dict) -> list[dict]:
     return chain[::-1]
 
 
-def export(checkpoint: Path, output: Path) -> int:
+def future_of(config: dict, receptive_field: int) -> int:
+    """The frames after its target that a run's windows read (``--future``; centred without it)."""
+    future = config.get("future")
+    return receptive_field // 2 if future is None else int(future)
+
+
+def export(checkpoint: Path, output: Path | None = None) -> int:
+    """``checkpoint`` to ONNX with its sidecar at ``output`` (default ``models/lifter.onnx``, or
+    ``models/lifter_live.onnx`` for a causal run)."""
     import torch
 
     from videomocap.atomic import atomic_path
@@ -541,6 +559,9 @@ def export(checkpoint: Path, output: Path) -> int:
     model.eval()
     model.strided = False
     rf = model.receptive_field
+    future = future_of(config, rf)
+    if output is None:
+        output = REPO / "models" / ("lifter_live.onnx" if future == 0 else "lifter.onnx")
     x = torch.randn(1, N_FEATURES, 60 + rf - 1)
     with atomic_path(output, suffix=".onnx") as tmp:
         torch.onnx.export(model, (x,), str(tmp), opset_version=17, dynamo=False, input_names=["features"],
@@ -559,11 +580,13 @@ def export(checkpoint: Path, output: Path) -> int:
         f"{', '.join(str(3 ** i) for i in range(blocks + 1))}), "
         f"{config['channels']} channels, {sum(p.numel() for p in model.parameters())} parameters",
         "receptive_field": rf,
+        "future_frames": future,
         "input": {"name": "features", "shape": ["1", N_FEATURES, f"T + {rf - 1}"],
                   "layout": "per frame (videomocap.fitting.lifting.features): 24 keypoints in normalised camera "
                   "coordinates ((u-cx)/fx, (v-cy)/fy) minus the confident keypoints' mean over their RMS radius "
                   "(x, y interleaved, 48), the 24 confidences (under 0.2: 0, and the point zeroed), the mean (2), "
-                  f"log of the radius (1); the clip's ends repeated {rf // 2} frames"},
+                  f"log of the radius (1); the clip's start repeated {rf - 1 - future} frames and its end "
+                  f"{future} (each output frame reads the {rf - 1 - future} frames before it and {future} after)"},
         "output": {"name": "landmarks", "shape": ["1", 72, "T"],
                    "layout": "per frame the 24 landmarks (KEYPOINT_NAMES order, x y z) in the camera frame "
                    "(OpenCV axes), metres, relative to the pelvis landmark"},
@@ -605,14 +628,18 @@ def main(argv=None) -> int:
     parser.add_argument("--eval-minutes", type=float, default=2.0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--future", type=int, default=None,
+                        help="frames after the target in each window (default: centred; 0: causal, for live capture)")
     parser.add_argument("--init", type=Path, default=None, metavar="CHECKPOINT",
                         help="start from this checkpoint, or from an exported .onnx (models/lifter.onnx)")
     parser.add_argument("-o", "--output", type=Path, default=Path("build/lift/run"))
     parser.add_argument("--export", type=Path, default=None, metavar="CHECKPOINT",
-                        help="export CHECKPOINT to models/lifter.onnx (+ sidecar) instead of training")
+                        help="export CHECKPOINT to models/lifter.onnx, or a causal one to models/lifter_live.onnx "
+                        "(+ sidecar), instead of training")
+    parser.add_argument("--onnx", type=Path, default=None, help="with --export: write here instead")
     args = parser.parse_args(argv)
     if args.export is not None:
-        return export(args.export, REPO / "models" / "lifter.onnx")
+        return export(args.export, args.onnx)
     return train(args)
 
 

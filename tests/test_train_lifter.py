@@ -166,6 +166,35 @@ def test_the_sampler_cuts_windows_of_the_models_length():
     assert x.shape == (16, lifting.N_FEATURES, 81) and np.isfinite(x).all()
 
 
+def test_a_causal_run_targets_each_windows_last_frame_and_exports_as_the_live_lifter(tmp_path):
+    import train_lifter
+
+    rng = np.random.default_rng(3)
+    pixels = rng.uniform(200, 400, (50, 24, 2))
+    render = {"detected": np.concatenate([pixels, np.full((50, 24, 1), 0.9)], -1), "pixels": pixels,
+              "landmarks": rng.normal(0, 0.3, (50, 24, 3)) + [0, 0, 3],
+              "intrinsics": np.array([500.0, 500.0, 320.0, 240.0])}
+    sampler = train_lifter.Sampler([render], [], gaussian=0.0, rng=rng, receptive_field=27, future=0)
+    windows, targets = sampler._pick(sampler.render, 200)
+    assert (windows[:, -1] == targets).all() and (np.diff(windows, axis=1) >= 0).all()
+    lagged = train_lifter.Sampler([render], [], gaussian=0.0, rng=rng, receptive_field=27, future=3)
+    windows, targets = lagged._pick(lagged.render, 200)
+    inside = targets + 3 < 50
+    assert (windows[inside, -4] == targets[inside]).all()
+    model = trained_looking_model(4)
+    onnx = exported(tmp_path, model, future=0)
+    sidecar = json.loads(onnx.with_suffix(".json").read_text())
+    assert sidecar["future_frames"] == 0 and "--future 0" in sidecar["training"]["command"]
+    lifter = lifting.Lifter(onnx, flip=False)
+    assert lifter.future == 0
+    rows = rng.normal(size=(12, lifting.N_FEATURES)).astype(np.float32)
+    model.strided = False
+    with torch.no_grad():  # frame t is the network on frames t-26 .. t, the start repeated
+        x = np.concatenate([np.repeat(rows[:1], 26, 0), rows]).T[None]
+        expected = model(torch.from_numpy(x)).numpy()[0].T.reshape(12, 24, 3)
+    np.testing.assert_allclose(lifter._run(rows), expected, atol=1e-4)
+
+
 def test_keypoint_dropout_takes_keypoints_away_as_occlusion_or_framing_would():
     import train_lifter
 

@@ -6,7 +6,9 @@ body's 3D landmarks, a second opinion on depth for the monocular fit.
 (OpenCV axes, metres), relative to the pelvis landmark, and ``(T,)`` frames it could lift (at
 least ``MIN_POINTS`` confident keypoints). Offline: a centred window of the model's receptive
 field (its sidecar's ``receptive_field``; ``RECEPTIVE_FIELD`` for a sidecar that does not say)
-frames, the clip's ends repeated. The network (``models/lifter.onnx``, trained by
+frames, the clip's ends repeated. Live (``OnlineLifter``): ``models/lifter_live.onnx``, a causal
+model (its sidecar's ``future_frames`` 0: the window ends at the frame it lifts), one frame at a
+time. The network (``models/lifter.onnx``, trained by
 ``scripts/train_lifter.py`` on CMU train clips: renders through the keypoint model, and CMU
 poses with the detector's errors) is a dilated temporal convolution after VideoPose3D (Pavllo et
 al., CVPR 2019), run with onnxruntime.
@@ -29,6 +31,7 @@ from videomocap.body import KEYPOINT_NAMES, MIRROR_INDEX
 from videomocap.errors import SourceError
 
 MODEL_PATH = Path(__file__).resolve().parents[2] / "models" / "lifter.onnx"
+LIVE_MODEL_PATH = MODEL_PATH.with_name("lifter_live.onnx")
 RECEPTIVE_FIELD = 27
 MIN_CONFIDENCE = 0.2
 MIN_POINTS = 6
@@ -78,11 +81,12 @@ def mirrored_output(points: np.ndarray) -> np.ndarray:
     return out
 
 
-def windows_padded(rows: np.ndarray, receptive_field: int = RECEPTIVE_FIELD) -> np.ndarray:
-    """``(T, F)`` -> ``(T + receptive_field - 1, F)``: the ends repeated (a centred window for
-    every frame)."""
-    pad = receptive_field // 2
-    return np.concatenate([np.repeat(rows[:1], pad, 0), rows, np.repeat(rows[-1:], pad, 0)], axis=0)
+def windows_padded(rows: np.ndarray, receptive_field: int = RECEPTIVE_FIELD, future: int | None = None) -> np.ndarray:
+    """``(T, F)`` -> ``(T + receptive_field - 1, F)``: the ends repeated, so that every frame has
+    a window of ``future`` frames after it (default: a centred window) and the rest before it."""
+    after = receptive_field // 2 if future is None else int(future)
+    before = receptive_field - 1 - after
+    return np.concatenate([np.repeat(rows[:1], before, 0), rows, np.repeat(rows[-1:], after, 0)], axis=0)
 
 
 def nearest_true(ok: np.ndarray) -> np.ndarray:
@@ -95,21 +99,36 @@ def nearest_true(ok: np.ndarray) -> np.ndarray:
     return np.where(np.abs(frames - before) <= np.abs(after - frames), before, after)
 
 
-def receptive_field_of(path: str | Path) -> int:
-    """The window length of the model at ``path``: its sidecar's ``receptive_field`` (an odd
-    number of frames; ``3 ** (blocks + 1)`` for ``train_lifter.py``'s models), or
-    ``RECEPTIVE_FIELD`` when there is no sidecar or it does not say."""
+def _sidecar(path: str | Path) -> tuple[Path, dict]:
     import json
 
     sidecar = Path(path).with_suffix(".json")
     if not sidecar.exists():
-        return RECEPTIVE_FIELD
+        return sidecar, {}
     try:
-        value = json.loads(sidecar.read_text()).get("receptive_field", RECEPTIVE_FIELD)
+        return sidecar, json.loads(sidecar.read_text())
     except json.JSONDecodeError as error:
         raise SourceError(f"{sidecar}: not JSON ({error})") from None
+
+
+def receptive_field_of(path: str | Path) -> int:
+    """The window length of the model at ``path``: its sidecar's ``receptive_field`` (an odd
+    number of frames; ``3 ** (blocks + 1)`` for ``train_lifter.py``'s models), or
+    ``RECEPTIVE_FIELD`` when there is no sidecar or it does not say."""
+    sidecar, document = _sidecar(path)
+    value = document.get("receptive_field", RECEPTIVE_FIELD)
     if not isinstance(value, int) or value < 3 or value % 2 == 0:
         raise SourceError(f"{sidecar}: receptive_field must be an odd integer >= 3, got {value!r}")
+    return value
+
+
+def future_frames_of(path: str | Path, receptive_field: int) -> int:
+    """How many frames after the one it lifts the model at ``path`` reads: its sidecar's
+    ``future_frames`` (0: causal), or half the window (centred) when it does not say."""
+    sidecar, document = _sidecar(path)
+    value = document.get("future_frames", receptive_field // 2)
+    if not isinstance(value, int) or not 0 <= value < receptive_field:
+        raise SourceError(f"{sidecar}: future_frames must be an integer in [0, {receptive_field}), got {value!r}")
     return value
 
 
@@ -131,11 +150,14 @@ class Lifter:
         self.input = self.session.get_inputs()[0].name
         self.flip = flip
         self.receptive_field = receptive_field_of(path)
+        self.future = future_frames_of(path, self.receptive_field)
 
-    def _run(self, rows: np.ndarray) -> np.ndarray:
-        x = windows_padded(rows, self.receptive_field).T[None].astype(np.float32)  # (1, F, T + RF - 1)
+    def _run(self, rows: np.ndarray, padded: bool = True) -> np.ndarray:
+        """The network on ``rows`` ``(T, F)``: ``(T, 24, 3)`` (``padded``: the clip's ends repeated
+        first), or on exactly one window ``(RF, F)`` with ``padded=False``: ``(1, 24, 3)``."""
+        x = (windows_padded(rows, self.receptive_field, self.future) if padded else rows).T[None].astype(np.float32)
         y = self.session.run(None, {self.input: x})[0][0]  # (72, T)
-        return y.T.reshape(len(rows), N_KEYPOINTS, 3).astype(np.float64)
+        return y.T.reshape(-1, N_KEYPOINTS, 3).astype(np.float64)
 
     def lift(self, keypoints: np.ndarray, intrinsics) -> tuple[np.ndarray, np.ndarray]:
         """``(T, 24, 3)`` pelvis-relative camera-frame landmarks (metres) and ``(T,)`` lifted."""
@@ -150,11 +172,41 @@ class Lifter:
         return out, ok
 
 
+class OnlineLifter:
+    """A causal lifter (``future`` 0, ``models/lifter_live.onnx``) one frame at a time, for live
+    capture: ``push(keypoints, intrinsics)`` with one frame's ``(24, 3)`` keypoints returns its
+    ``(24, 3)`` pelvis-relative camera-frame landmarks (NaN where it cannot lift the frame). The
+    window holds the last ``receptive_field`` frames' features, the first frame repeated before
+    it, as ``Lifter.lift`` pads a clip; a frame with too few keypoints enters the window as the
+    last liftable one. On a clip whose every frame it can lift it gives what ``Lifter.lift`` gives."""
+
+    def __init__(self, lifter: Lifter):
+        if lifter.future != 0:
+            raise SourceError(f"live lifting needs a causal lifter (future_frames 0), not {lifter.future}")
+        self.lifter = lifter
+        self.window: np.ndarray | None = None  # (RF, F)
+
+    def push(self, keypoints: np.ndarray, intrinsics) -> np.ndarray:
+        rows, ok = features(np.asarray(keypoints)[None], intrinsics)
+        if self.window is None:
+            if not ok[0]:
+                return np.full((N_KEYPOINTS, 3), np.nan)
+            self.window = np.repeat(rows, self.lifter.receptive_field, axis=0)
+        self.window = np.concatenate([self.window[1:], rows if ok[0] else self.window[-1:]], axis=0)
+        if not ok[0]:
+            return np.full((N_KEYPOINTS, 3), np.nan)
+        out = self.lifter._run(self.window, padded=False)[0]
+        if self.lifter.flip:
+            out = 0.5 * (out + mirrored_output(self.lifter._run(mirrored(self.window), padded=False)[0]))
+        return out
+
+
 @lru_cache(maxsize=2)
 def _loaded(path: str, stamp: int) -> Lifter:
     return Lifter(path)
 
 
-def shipped() -> Lifter:
-    """The shipped model, loaded once per process (again if the file changes)."""
-    return _loaded(str(MODEL_PATH), MODEL_PATH.stat().st_mtime_ns)
+def shipped(path: Path = MODEL_PATH) -> Lifter:
+    """The shipped model (``LIVE_MODEL_PATH`` for the causal one), loaded once per process
+    (again if the file changes)."""
+    return _loaded(str(path), path.stat().st_mtime_ns)
