@@ -24,7 +24,7 @@ per frame over all threads, slowest frame steps, the load average.
 
     .venv/bin/python scripts/bench_capture.py [--split test|val] [--frames 120] [--clips 03_01,...]
         [--quick] [--no-baseline] [--no-speed] [--detector [--detector-only]] [--set NAME=VALUE ...]
-        [--live-set ...]
+        [--live-set ...] [--live-only] [--no-lift]
         [--real]  (also: the real video in ../shared/data/real/video, needs the detector)
 """
 
@@ -55,6 +55,7 @@ from videomocap.fitting.monocular import (  # noqa: E402
     FitSettings,
     MonocularFitter,
     fit_clip,
+    live_lift,
     one_blas_thread,
     person_height_px,
 )
@@ -201,8 +202,10 @@ def run_live(
     use_prior: bool,
     settings: FitSettings = LIVE_SETTINGS,
     floor_contacts: bool = False,
+    lift: bool = True,
 ) -> dict:
-    """Causal: one pass on the template skeleton, the online denoiser (lag 4) when the prior is on.
+    """Causal: one pass on the template skeleton, the causal lifter's landmarks (``lift``, when
+    ``models/lifter_live.onnx`` is shipped), the online denoiser (lag 4) when the prior is on.
     Frames before the first fit hold the first fitted pose (as the live capture writes them).
     ``floor_contacts``: the fitter's causal contact rows once a floor is known (capture keeps
     them off: on val they cost accuracy, 02_01/02_04/05_12/07_05 MPJPE 73.6 -> 77.2 mm)."""
@@ -220,11 +223,13 @@ def run_live(
         settings,
     )
     denoiser = OnlineDenoiser(skeleton, case["fps"], prior, lag=LIVE_LAG) if prior else None
+    lifting = live_lift(fitter, (cam.fx, cam.fy, cam.cx, cam.cy)) if lift else None
     out, latencies, cpu, fitted, feet, started = [], [], [], [], [], False
     limits = one_blas_thread()
     for t in range(len(keypoints)):
         start, start_cpu = time.perf_counter(), time.process_time()
-        r = fitter.fit(keypoints[t])
+        observed, lifted = lifting.step(keypoints[t]) if lifting is not None else (keypoints[t], None)
+        r = fitter.fit(observed, lifted=lifted)
         fitted.append(r.fitted)
         if floor_contacts and r.fitted and fitter.floor is None:  # as capture: the floor after LIVE_FLOOR_FRAMES fits
             feet.append((r.landmarks @ CAMERA_FROM_WORLD)[list(FOOT_POINTS)])
@@ -267,18 +272,19 @@ def hold_gaps(dofs: np.ndarray) -> np.ndarray:
     return dofs[source]
 
 
-def live_speed(video: Path, tmp: Path, keypoints_in: Path | None = None) -> dict:
+def live_speed(video: Path, tmp: Path, keypoints_in: Path | None = None, lift: bool = True) -> dict:
     """Live capture of ``video`` end to end (decode + keypoints + fit + online smoother + AMC
     write; the keypoint model unless ``keypoints_in``): steady frames/s from the first frame on
     (model loading excluded), the process's CPU time per frame (every thread: decoding, ONNX
     Runtime, the fit), and the wall time of the slowest frames' steps."""
     from videomocap.capture import capture
 
-    summary = capture(video, tmp / "live.amc", keypoints_in=keypoints_in, live=True, progress=False)
+    summary = capture(video, tmp / "live.amc", keypoints_in=keypoints_in, live=True, progress=False, lift=lift)
     steps = 1000 * np.asarray(summary.frame_seconds)
     return {
         "video": video.name,
         "keypoints": "file" if keypoints_in else "keypoint model",
+        "lifting": lift,
         "frames": summary.frames,
         "fitted": summary.fitted,
         "steady_fps": round(summary.frames / max(summary.loop_seconds, 1e-9), 2),
@@ -290,15 +296,17 @@ def live_speed(video: Path, tmp: Path, keypoints_in: Path | None = None) -> dict
     }
 
 
-def speed_on_sample(tmp: Path) -> dict:
+def speed_on_sample(tmp: Path, lift: bool = True) -> dict:
     """Whole-pipeline speed at 640x480 on the bundled sample: offline (keypoints from its file),
-    live with its keypoints file and live with the keypoint model (``live_speed``)."""
+    live with its keypoints file and live with the keypoint model (``live_speed``); ``lift``:
+    with the lifting networks (``--no-lift``: without)."""
     from videomocap.capture import capture
 
     data = Path(__file__).resolve().parents[1] / "videomocap" / "data"
     start = time.perf_counter()
     summary = capture(
-        data / "sample.mp4", tmp / "offline.amc", keypoints_in=data / "sample.keypoints.json", progress=False
+        data / "sample.mp4", tmp / "offline.amc", keypoints_in=data / "sample.keypoints.json", progress=False,
+        lift=lift,
     )
     out = {
         "offline": {
@@ -307,9 +315,9 @@ def speed_on_sample(tmp: Path) -> dict:
             "fitted": summary.fitted,
         }
     }
-    out["live_keypoints_file"] = live_speed(data / "sample.mp4", tmp, data / "sample.keypoints.json")
+    out["live_keypoints_file"] = live_speed(data / "sample.mp4", tmp, data / "sample.keypoints.json", lift)
     try:
-        out["live"] = live_speed(data / "sample.mp4", tmp)
+        out["live"] = live_speed(data / "sample.mp4", tmp, lift=lift)
     except SourceError as error:  # no keypoint model (onnxruntime not installed)
         out["live"] = {"skipped": str(error)}
     return out
@@ -506,8 +514,8 @@ def main(argv=None) -> int:
         "--detector-only", action="store_true", help="with --detector: only the rendered clips through the model"
     )
     parser.add_argument("--real", action="store_true", help="also the real video (needs the keypoint model)")
-    parser.add_argument("--no-lift", action="store_true", help="offline fits without the lifting network")
-    parser.add_argument("--live-only", action="store_true", help="live runs only (latency), no offline")
+    parser.add_argument("--no-lift", action="store_true", help="fits (offline and live) without the lifting networks")
+    parser.add_argument("--live-only", action="store_true", help="live runs only (latency), no offline fits")
     parser.add_argument(
         "--set", action="append", default=[], metavar="NAME=VALUE", help="offline FitSettings override (repeatable)"
     )
@@ -554,7 +562,7 @@ def main(argv=None) -> int:
                         case, keypoints, prior, settings=offline_settings, lift=lift
                     )
                 if not args.quick:
-                    entry[f"live_{label}"] = run_live(case, keypoints, prior, live_settings)
+                    entry[f"live_{label}"] = run_live(case, keypoints, prior, live_settings, lift=lift)
             if args.clean:
                 clean = np.concatenate([case["pixels"], np.ones(case["pixels"].shape[:2] + (1,))], -1)
                 entry["offline_prior_clean"], _ = run_offline(case, clean, True, settings=offline_settings, lift=lift)
@@ -562,21 +570,22 @@ def main(argv=None) -> int:
             rendered = rendered_case(clip, seed, args.frames)
             detected = detected_keypoints(rendered["video"])
             keypoint_errors[clip] = round(keypoint_error(detected, rendered["pixels"]), 4)
-            entry["rgb_detector_offline_prior"], _ = run_offline(
-                rendered, detected, True, settings=offline_settings, lift=lift
-            )
-            if not args.no_baseline:
+            if not args.live_only:
+                entry["rgb_detector_offline_prior"], _ = run_offline(
+                    rendered, detected, True, settings=offline_settings, lift=lift
+                )
+            if not args.no_baseline and not args.live_only:
                 entry["rgb_detector_offline_no_prior"], _ = run_offline(
                     rendered, detected, False, settings=offline_settings, lift=lift
                 )
-            if not args.detector_only:
+            if not args.detector_only and not args.live_only:
                 entry["rgb_truth_corrupt_offline_prior"], _ = run_offline(
                     rendered, corrupt(rendered["pixels"], rendered["rng"]), True, settings=offline_settings, lift=lift
                 )
             if not args.quick:
-                entry["rgb_detector_live_prior"] = run_live(rendered, detected, True, live_settings)
+                entry["rgb_detector_live_prior"] = run_live(rendered, detected, True, live_settings, lift=lift)
                 if not args.no_baseline:
-                    entry["rgb_detector_live_no_prior"] = run_live(rendered, detected, False, live_settings)
+                    entry["rgb_detector_live_no_prior"] = run_live(rendered, detected, False, live_settings, lift=lift)
         report["per_clip"][clip] = {k: {m: round(v, 3) for m, v in d.items()} for k, d in entry.items()}
         for k, d in entry.items():
             rows.setdefault(k, []).append(d)
@@ -593,7 +602,7 @@ def main(argv=None) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         if not args.no_speed:
-            report["speed_640x480_sample"] = speed_on_sample(Path(tmp))
+            report["speed_640x480_sample"] = speed_on_sample(Path(tmp), lift)
         if args.real:
             keep = Path("build")
             keep.mkdir(exist_ok=True)

@@ -85,6 +85,16 @@ def test_windows_repeat_the_clip_ends():
     np.testing.assert_array_equal(padded[half:-half], rows)
 
 
+def test_a_causal_window_repeats_the_clip_start_only():
+    rows = np.arange(10, dtype=np.float32)[:, None] * np.ones((1, 2), np.float32)
+    padded = lifting.windows_padded(rows, 9, future=0)
+    assert padded.shape == (18, 2) and (padded[:8] == 0).all()
+    np.testing.assert_array_equal(padded[8:], rows)  # frame t's window: frames t-8 .. t
+    lagged = lifting.windows_padded(rows, 9, future=2)
+    assert (lagged[:6] == 0).all() and (lagged[-2:] == 9).all()
+    np.testing.assert_array_equal(lagged[6:-2], rows)
+
+
 def held_out_case(frames: int = 90):
     """CMU 03_01 (a test subject: neither the lifter nor the prior saw it) on the default body,
     seen by a camera 3.2 m in front of it: (pixels (T, 24, 2), landmarks (T, 24, 3) camera frame)."""
@@ -175,6 +185,83 @@ def test_the_window_length_comes_from_the_sidecar(tmp_path):
     model.with_suffix(".json").write_text("{")
     with pytest.raises(SourceError, match="lifter.json"):
         lifting.receptive_field_of(model)
+
+
+def test_how_far_a_model_looks_ahead_comes_from_the_sidecar(tmp_path):
+    import json
+
+    from videomocap.errors import SourceError
+
+    model = tmp_path / "lifter.onnx"
+    assert lifting.future_frames_of(model, 81) == 40  # no sidecar: centred
+    model.with_suffix(".json").write_text(json.dumps({"receptive_field": 81, "future_frames": 0}))
+    assert lifting.future_frames_of(model, 81) == 0
+    for bad in (-1, 81, "0"):
+        model.with_suffix(".json").write_text(json.dumps({"future_frames": bad}))
+        with pytest.raises(SourceError, match="future_frames"):
+            lifting.future_frames_of(model, 81)
+
+
+def test_live_lifting_needs_a_causal_model(lifter):
+    from videomocap.errors import SourceError
+
+    assert lifter.future == lifter.receptive_field // 2  # the offline model is centred
+    with pytest.raises(SourceError, match="causal"):
+        lifting.OnlineLifter(lifter)
+
+
+def test_the_shipped_live_lifter_is_causal_and_lifts_a_held_out_clip_frame_by_frame():
+    if not lifting.LIVE_MODEL_PATH.exists():
+        pytest.fail(f"{lifting.LIVE_MODEL_PATH}: the shipped live lifting model is missing")
+    live = lifting.Lifter(lifting.LIVE_MODEL_PATH)
+    assert live.future == 0
+    pixels, truth = held_out_case(60)
+    kp = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1)
+    clip, ok = live.lift(kp, INTRINSICS)
+    online = lifting.OnlineLifter(live)
+    frames = np.array([online.push(k, INTRINSICS) for k in kp])
+    np.testing.assert_allclose(frames, clip, atol=1e-4)  # one frame at a time = the clip at once
+    # causal: a frame's answer does not change when later frames do
+    changed = kp.copy()
+    changed[30:, :, :2] += 40.0
+    np.testing.assert_allclose(live.lift(changed, INTRINSICS)[0][:30], clip[:30], atol=1e-5)
+    # a regression guard, well short of the offline model (which sees 40 frames ahead): session 14
+    # measured 88.6 mm PA-MPJPE (the offline model 62.7) and 78 % of the far wrists and ankles on
+    # the right side of the pelvis in depth (93 %)
+    target = truth - truth[:, lifting.PELVIS : lifting.PELVIS + 1]
+    assert 1000 * pa_mpjpe(clip, target) < 100.0
+    far = [KEYPOINT_NAMES.index(n) for n in ("left_wrist", "right_wrist", "left_ankle", "right_ankle")]
+    agree = np.sign(clip[:, far, 2]) == np.sign(target[:, far, 2])
+    assert agree[np.abs(target[:, far, 2]) > 0.15].mean() > 0.7
+    assert np.isnan(online.push(np.zeros((K, 3)), INTRINSICS)).all()  # a frame it cannot lift
+
+
+def test_live_lifting_scales_each_frame_as_the_clip_so_far_and_gates_as_offline():
+    """``monocular.LiveLift``: frame t's landmarks are the causal lifter's, scaled to the body by
+    the median torso of frames 0..t, so the last frame matches the offline scaling of the whole
+    clip (``scaled_to_body``) and its keypoints the offline gate (``gated``)."""
+    from videomocap.body import Body
+    from videomocap.fitting.monocular import LIVE_SETTINGS, LiveLift, MonocularFitter, gated, scaled_to_body
+    from videomocap.skeleton import load_asf
+
+    if not lifting.LIVE_MODEL_PATH.exists():
+        pytest.fail(f"{lifting.LIVE_MODEL_PATH}: the shipped live lifting model is missing")
+    pixels, _ = held_out_case(30)
+    kp = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1)
+    kp[5, 4, :2] += 60.0  # a keypoint far from the lifted pose, for the gate
+    body = Body.from_skeleton(load_asf(require_data("cmu") / "03" / "03.asf.gz"))
+    fitter = MonocularFitter(body, INTRINSICS, fps=30.0, prior=None, settings=LIVE_SETTINGS)
+    live = LiveLift(fitter, INTRINSICS)
+    steps = [live.step(k) for k in kp]
+    model = lifting.Lifter(lifting.LIVE_MODEL_PATH)
+    whole = scaled_to_body(fitter, model.lift(kp, INTRINSICS))
+    np.testing.assert_allclose(steps[-1][1], whole[-1], atol=1e-4)
+    np.testing.assert_allclose(steps[-1][0], gated(fitter, kp[-1:], whole[-1:], INTRINSICS)[0])
+    early = scaled_to_body(fitter, model.lift(kp[:6], INTRINSICS))
+    np.testing.assert_allclose(steps[5][0], gated(fitter, kp[5:6], early[5:6], INTRINSICS)[0])
+    assert steps[5][0][4, 2] == 0 and (steps[5][0][:4, 2] == 1).all()  # the far keypoint gated out
+    observed, lifted = live.step(np.zeros((K, 3)))
+    assert lifted is None and (observed == 0).all()
 
 
 def test_the_lifted_pose_is_placed_where_its_projection_meets_the_keypoints():

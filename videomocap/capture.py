@@ -7,7 +7,8 @@ webcam; ``spec=None`` is the default webcam) and returns a ``CaptureSummary``; d
 * offline (default): every frame's keypoints first, then ``fitting.monocular.fit_clip`` (bone
   lengths from the clip, floor and contacts, the prior's whole-clip smoothing), then the files;
 * live (``live=True``): frame by frame, causal: the template skeleton at ``height_m``, the
-  fitter tracking from the last frame, the prior's ``OnlineDenoiser`` (fixed lag of
+  fitter tracking from the last frame with the causal lifting network's landmarks
+  (``models/lifter_live.onnx``, when shipped), the prior's ``OnlineDenoiser`` (fixed lag of
   ``LIVE_LAG`` frames); the AMC is streamed (``acclaim.AmcWriter``), so Ctrl-C keeps it.
 
 Keypoints come from ``videomocap.detection`` (the keypoint model) or, with ``keypoints_in``,
@@ -259,8 +260,9 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
             **source_options) -> CaptureSummary:
     """Capture ``spec`` into ``output_amc`` (ASF at ``asf`` or beside it); see the module docstring.
 
-    ``lift``: colour inputs offline add the lifting network's 3D landmarks to the fit
-    (``fitting.lifting``, when ``models/lifter.onnx`` is shipped; live capture does not use it).
+    ``lift``: colour inputs add the lifting network's 3D landmarks to the fit
+    (``fitting.lifting``): offline ``models/lifter.onnx``, live the causal
+    ``models/lifter_live.onnx``, each when it is shipped.
     ``depth_model``: depth inputs use the learned depth joint detector when it is shipped
     (False: the surface fit alone). ``person``: a box ``(x0, y0, x1, y1)`` in the first frame
     around the person to capture (colour inputs; default: the most confident person). Raises
@@ -295,7 +297,7 @@ def capture(spec, output_amc: str | Path, *, asf: str | Path | None = None, join
         return run(spec, output_amc, asf_path, joints=joints, keypoints_out=keypoints, overlay=overlay,
                    use_prior=use_prior, height_m=height_m, fov_deg=fov_deg, intrinsics=intrinsics, given=given,
                    detector=detector, max_frames=max_frames, progress=progress, source_options=source_options,
-                   person=person, **({} if live else {"lift": lift}))
+                   person=person, lift=lift)
 
 
 def _bar(total, progress: bool, desc: str):
@@ -412,11 +414,11 @@ def _encode(path, images, size, fps, write_mp4) -> None:
 
 def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_out, overlay, use_prior, height_m,
                   fov_deg, intrinsics, given, detector, max_frames, progress, source_options,
-                  person=None) -> CaptureSummary:
+                  person=None, lift: bool = True) -> CaptureSummary:
     from videomocap import acclaim
     from videomocap.body import Body
     from videomocap.fitting import bones, contacts
-    from videomocap.fitting.monocular import CAMERA_FROM_WORLD, FOOT_POINTS, LIVE_SETTINGS, MonocularFitter
+    from videomocap.fitting.monocular import CAMERA_FROM_WORLD, FOOT_POINTS, LIVE_SETTINGS, MonocularFitter, live_lift
     from videomocap.render import write_mp4
     from videomocap.skeleton import Motion, amc_bone_order, forward_kinematics, save_asf
 
@@ -445,6 +447,7 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
         fitter = MonocularFitter(Body.from_skeleton(skeleton), cam, fps, prior.bind(skeleton) if prior else None,
                                  LIVE_SETTINGS)
         denoiser = OnlineDenoiser(skeleton, fps, prior, lag=LIVE_LAG) if prior else None
+        lifting = live_lift(fitter, cam) if lift else None  # the causal lifter, when shipped
         writer = acclaim.AmcWriter(output_amc, amc_bone_order(skeleton), comments=("#!OML:ASF videomocap capture",))
         pending: list[np.ndarray] = []  # clean camera-aligned dofs waiting for the floor
         state = {"floor": None, "written": 0, "last": None}
@@ -481,7 +484,8 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
         def step(frame):
             began = time.perf_counter()
             kp = _keypoints_of(frame, given, detector)
-            result = fitter.fit(kp)
+            observed, lifted = lifting.step(kp) if lifting is not None else (kp, None)
+            result = fitter.fit(observed, lifted=lifted)
             rows["index"].append(frame.index)
             rows["stamp"].append(frame.timestamp)
             rows["kp"].append(kp)
@@ -579,7 +583,7 @@ def batch_item(item: dict, options: dict) -> dict:
 
 
 def versions(options: dict) -> dict:
-    """What decides a capture's output: the prior's, the keypoint model's and the lifter's files."""
+    """What decides a capture's output: the prior's, the keypoint model's and the lifters' files."""
     from videomocap.prior import default_prior_path
     from videomocap.prior.model import sha256
 
@@ -588,6 +592,6 @@ def versions(options: dict) -> dict:
     if not options.get("no_prior") and prior.exists():
         out["prior_sha256"] = sha256(prior)
     models = Path(__file__).resolve().parents[1] / "models"
-    for path in sorted(models.glob("keypoint*.onnx")) + sorted(models.glob("lifter.onnx")):
+    for path in sorted(models.glob("keypoint*.onnx")) + sorted(models.glob("lifter*.onnx")):
         out[f"{path.name}_sha256"] = sha256(path)
     return out

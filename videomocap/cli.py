@@ -570,7 +570,7 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--overlay", metavar="OUT.mp4", help="the input with keypoints and the fitted skeleton")
     p.add_argument("--no-prior", action="store_true", help="switch the CMU motion prior off (for comparison)")
     p.add_argument("--no-lift", action="store_true",
-                   help="colour inputs offline: fit without the 2D-to-3D lifting network (for comparison)")
+                   help="colour inputs: fit without the 2D-to-3D lifting network (offline and live; for comparison)")
     p.add_argument("--no-depth-model", action="store_true",
                    help="depth inputs: fit the body surface alone, without the learned depth joint detector")
     p.add_argument("--live", action="store_true", help="causal real-time mode (fixed small lag)")

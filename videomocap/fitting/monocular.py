@@ -17,7 +17,7 @@ Per frame a damped Gauss-Newton minimises (all terms squared and summed)::
   + contact rows                                              a standing foot keeps still, on the floor
 
 (``s``: ``pixel_std`` times the person's height, ``lift_pixel_std`` in frames with lifted landmarks;
-offline, keypoints far from the lifted pose's projection are dropped first: ``gated_keypoints``)
+keypoints far from the lifted pose's projection are dropped first: ``gated_keypoints``)
 
 over a reduced parameter set (``parameter_map``): fingers, hands, toes and the forearm twist
 are not observable from the 24 keypoints and stay at zero; the three spine bones and the two
@@ -106,8 +106,9 @@ class FitSettings:
     model's own 2D error (0.056 of the height on the val renders) is larger than ``pixel_std``
     (chosen on val with the detector's keypoints, session 11: 0.012 / 0.02 / 0.03 gave PA-MPJPE
     77.5 / 75.3 / 74.9 mm; ground truth + ``corrupt()`` 40.4 / 42.0 mm for 0.012 / 0.02).
-    ``lift_gate`` (offline, with lifted landmarks; 0: off): a keypoint further than this share of
-    the person's height from the lifted pose's projection is not used (``gated_keypoints``): on
+    ``lift_gate`` (with lifted landmarks; 0: off; wider in ``LIVE_SETTINGS``): a keypoint further
+    than this share of the person's height from the lifted pose's projection is not used
+    (``gated_keypoints``): on
     the val renders the lifted pose's projection is nearer the truth than the detections (2D
     error 0.052 against 0.059 of the height), and what it flags is mostly a limb's keypoint
     found on the other limb (chosen on val, session 12: gates 0 / 0.12 / 0.1 / 0.08 / 0.06 / 0.05
@@ -146,7 +147,10 @@ class FitSettings:
 
 # Live capture: fewer iterations, a restart every 10th frame and one limb's flip every 5th (never
 # on the same frame), the heading search two hypotheses a frame: about 6 landmark evaluations
-# per frame on average instead of ~70 offline, and at most ~30 on any frame.
+# per frame on average instead of ~70 offline, and at most ~30 on any frame. The causal lifter
+# is less sure than the offline one (its landmarks' PA-MPJPE on the val renders 99.9 mm against
+# 71.8), so its gate is wider (chosen on val, session 14: live PA-MPJPE 102.9 / 101.2 / 101.1 mm
+# for gates 0.06 / 0.1 / 0 (off), MPJPE 155.9 / 153.3 / 155.6, 106.6 / 159.9 without the lifter).
 LIVE_SETTINGS = FitSettings(
     iterations=3,
     restart_every=10,
@@ -155,6 +159,7 @@ LIVE_SETTINGS = FitSettings(
     flip_one_at_a_time=True,
     search_iterations=12,
     search_per_frame=1,
+    lift_gate=0.1,
 )
 
 
@@ -1126,3 +1131,36 @@ def _fill_gaps(dofs: np.ndarray, fitted: np.ndarray) -> np.ndarray:
     from videomocap.fitting.lifting import nearest_true
 
     return dofs[nearest_true(fitted)]
+
+
+class LiveLift:
+    """The causal lifting network in a live fit (``lifting.OnlineLifter``, default the shipped
+    ``models/lifter_live.onnx``): ``step(keypoints)`` with one frame's ``(K, 3)`` keypoints returns
+    the keypoints to fit (gated at ``fitter``'s ``lift_gate``, as offline) and that frame's lifted
+    landmarks for ``fit(lifted=)``, scaled to ``fitter``'s body by the median lifted torso length
+    of the last ``window`` lifted frames (offline: the clip's median), or None where the frame
+    could not be lifted."""
+
+    def __init__(self, fitter: MonocularFitter, intrinsics, lifter=None, window: int = 300):
+        from collections import deque
+
+        from videomocap.fitting import lifting
+
+        self.fitter, self.intrinsics = fitter, tuple(float(v) for v in intrinsics)
+        self.online = lifting.OnlineLifter(lifter if lifter is not None else lifting.shipped(lifting.LIVE_MODEL_PATH))
+        self.torsos: deque[float] = deque(maxlen=int(window))
+
+    def step(self, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        points = self.online.push(keypoints, self.intrinsics)
+        if not np.isfinite(points).all():
+            return keypoints, None
+        self.torsos.append(float(np.linalg.norm(points[list(TORSO[:2])].mean(0) - points[list(TORSO[2:])].mean(0))))
+        lifted = points * (self.fitter._torso_m / max(float(np.median(self.torsos)), 1e-3))
+        return gated(self.fitter, np.asarray(keypoints)[None], lifted[None], self.intrinsics)[0], lifted
+
+
+def live_lift(fitter: MonocularFitter, intrinsics) -> LiveLift | None:
+    """``LiveLift`` with the shipped causal lifter, or None when it is not shipped."""
+    from videomocap.fitting import lifting
+
+    return LiveLift(fitter, intrinsics) if lifting.LIVE_MODEL_PATH.exists() else None
