@@ -543,8 +543,8 @@ def future_of(config: dict, receptive_field: int) -> int:
 
 
 def export(checkpoint: Path, output: Path | None = None) -> int:
-    """``checkpoint`` to ONNX with its sidecar at ``output`` (default ``models/lifter.onnx``, or
-    ``models/lifter_live.onnx`` for a causal run)."""
+    """``checkpoint`` to ONNX with its sidecar at ``output`` (default ``models/lifter.onnx`` for a
+    centred run, ``models/lifter_live.onnx`` for a causal one; any other needs ``output``)."""
     import torch
 
     from videomocap.atomic import atomic_path
@@ -561,6 +561,9 @@ def export(checkpoint: Path, output: Path | None = None) -> int:
     rf = model.receptive_field
     future = future_of(config, rf)
     if output is None:
+        if future not in (0, rf // 2):
+            raise SystemExit(f"{checkpoint}: a lifter reading {future} frames ahead is neither the offline "
+                             "(centred) nor the live (causal) one: give --onnx PATH")
         output = REPO / "models" / ("lifter_live.onnx" if future == 0 else "lifter.onnx")
     x = torch.randn(1, N_FEATURES, 60 + rf - 1)
     with atomic_path(output, suffix=".onnx") as tmp:

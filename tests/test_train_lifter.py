@@ -185,6 +185,10 @@ def test_a_causal_run_targets_each_windows_last_frame_and_exports_as_the_live_li
     onnx = exported(tmp_path, model, future=0)
     sidecar = json.loads(onnx.with_suffix(".json").read_text())
     assert sidecar["future_frames"] == 0 and "--future 0" in sidecar["training"]["command"]
+    ahead = tmp_path / "ahead.pt"  # neither centred nor causal: it must not land on a shipped name
+    torch.save({"model": model.state_dict(), "config": dict(CONFIG, future=4), "val": {"pa_mm": 1.0}}, ahead)
+    with pytest.raises(SystemExit, match="--onnx"):
+        train_lifter.export(ahead)
     lifter = lifting.Lifter(onnx, flip=False)
     assert lifter.future == 0
     rows = rng.normal(size=(12, lifting.N_FEATURES)).astype(np.float32)
