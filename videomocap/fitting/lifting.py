@@ -159,15 +159,20 @@ class Lifter:
         y = self.session.run(None, {self.input: x})[0][0]  # (72, T)
         return y.T.reshape(-1, N_KEYPOINTS, 3).astype(np.float64)
 
+    def _predict(self, rows: np.ndarray, padded: bool = True) -> np.ndarray:
+        """``_run``, averaged with the mirror image's answer mirrored back when ``flip``."""
+        out = self._run(rows, padded)
+        if self.flip:
+            out = 0.5 * (out + mirrored_output(self._run(mirrored(rows), padded)))
+        return out
+
     def lift(self, keypoints: np.ndarray, intrinsics) -> tuple[np.ndarray, np.ndarray]:
         """``(T, 24, 3)`` pelvis-relative camera-frame landmarks (metres) and ``(T,)`` lifted."""
         rows, ok = features(keypoints, intrinsics)
         if not ok.any():
             return np.full((len(rows), N_KEYPOINTS, 3), np.nan), ok
         rows = rows[nearest_true(ok)]  # frames without enough keypoints: their nearest liftable neighbour's input
-        out = self._run(rows)
-        if self.flip:
-            out = 0.5 * (out + mirrored_output(self._run(mirrored(rows))))
+        out = self._predict(rows)
         out[~ok] = np.nan
         return out, ok
 
@@ -195,10 +200,7 @@ class OnlineLifter:
         self.window = np.concatenate([self.window[1:], rows if ok[0] else self.window[-1:]], axis=0)
         if not ok[0]:
             return np.full((N_KEYPOINTS, 3), np.nan)
-        out = self.lifter._run(self.window, padded=False)[0]
-        if self.lifter.flip:
-            out = 0.5 * (out + mirrored_output(self.lifter._run(mirrored(self.window), padded=False)[0]))
-        return out
+        return self.lifter._predict(self.window, padded=False)[0]
 
 
 @lru_cache(maxsize=2)

@@ -52,6 +52,13 @@ PAIRS = [(k, int(SWAP[k])) for k in range(len(KEYPOINT_NAMES)) if SWAP[k] > k]
 FOOT_POINTS = tuple(_NAME[n] for n in ("left_heel", "left_big_toe", "right_heel", "right_big_toe"))
 TORSO = tuple(_NAME[n] for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip"))
 
+
+def torso_length(points: np.ndarray) -> np.ndarray:
+    """The shoulders' midpoint to the hips' midpoint of landmarks ``(..., K, 3)``: ``(...)``."""
+    points = np.asarray(points)
+    return np.linalg.norm(points[..., list(TORSO[:2]), :].mean(-2) - points[..., list(TORSO[2:]), :].mean(-2), axis=-1)
+
+
 # Tied groups: bones sharing one rotation (the total split evenly between them).
 _TIED = (("lowerback", "upperback", "thorax"), ("lowerneck", "upperneck"))
 _FREE = (
@@ -289,7 +296,7 @@ class MonocularFitter:
             param_is_translation, self.settings.translation_std, self.settings.temporal_std
         )
         rest = self.kinematics.evaluate(np.zeros(self.skeleton.n_dofs), jacobian=False)[0]
-        self._torso_m = float(np.linalg.norm(rest[list(TORSO[:2])].mean(0) - rest[list(TORSO[2:])].mean(0)))
+        self._torso_m = float(torso_length(rest))
         self._height_m = float(rest[_NAME["head_top"], 1] - rest[list(FOOT_POINTS), 1].min())
         self._joint_keypoints = self._observed_by()
         self._neutral = neutral_dofs(self.skeleton)
@@ -1038,7 +1045,7 @@ def scaled_to_body(fitter: MonocularFitter, lift: tuple[np.ndarray, np.ndarray] 
     if lift is None:
         return None
     points, ok = lift
-    torso = np.linalg.norm(points[ok][:, list(TORSO[:2])].mean(1) - points[ok][:, list(TORSO[2:])].mean(1), axis=1)
+    torso = torso_length(points[ok])
     return points * (fitter._torso_m / max(float(np.median(torso)), 1e-3))
 
 
@@ -1154,7 +1161,7 @@ class LiveLift:
         points = self.online.push(keypoints, self.intrinsics)
         if not np.isfinite(points).all():
             return keypoints, None
-        self.torsos.append(float(np.linalg.norm(points[list(TORSO[:2])].mean(0) - points[list(TORSO[2:])].mean(0))))
+        self.torsos.append(float(torso_length(points)))
         lifted = points * (self.fitter._torso_m / max(float(np.median(self.torsos)), 1e-3))
         return gated(self.fitter, np.asarray(keypoints)[None], lifted[None], self.intrinsics)[0], lifted
 
