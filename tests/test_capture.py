@@ -8,6 +8,7 @@ routing of depth inputs and the no-webcam message.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import cv2
@@ -146,6 +147,32 @@ def test_live_capture_streams_every_frame(tmp_path):
     assert np.abs(motion.dofs[sweep:] - motion.dofs[sweep - 1]).max() > 0.01  # and then it moves
     assert len(parse_amc_amcparser_style(tmp_path / "live.amc")) == FRAMES
     assert len(read_joints_json(tmp_path / "live.json").positions) == FRAMES
+
+
+def test_live_capture_behind_a_camera_drops_its_oldest_frames(tmp_path):
+    """A camera does not wait: the sample read as a 30 fps webcam delivers it (a paced
+    ``LiveSource``), with a keypoint stage far slower than the camera. The capture takes the
+    newest frames, counts the ones the camera's queue dropped, and writes every frame it took."""
+    require_data("body")
+    from videomocap.sources import LiveSource, open_source
+
+    keypoints = read_keypoints(KEYPOINTS)
+    taken = []
+
+    def slow_detector(image):  # 8 frames a second against the camera's 30
+        time.sleep(0.125)
+        taken.append(image.shape)
+        return keypoints[len(taken) - 1]
+
+    inner = open_source(SAMPLE)
+    total = inner.frame_count
+    source = LiveSource(inner, queue_size=2, pace=30.0)
+    summary = capture(source, tmp_path / "cam.amc", detector=slow_detector, live=True, progress=False)
+    assert summary.dropped > total // 3 and summary.frames == len(taken)
+    assert summary.frames + summary.dropped <= total and summary.frames >= 5
+    assert "camera frames dropped" in summary.line()
+    motion = load_amc(tmp_path / "cam.amc", load_asf(tmp_path / "cam.asf"), fps=30.0)
+    assert motion.n_frames == summary.frames
 
 
 @pytest.mark.parametrize("live", [False, True])

@@ -21,6 +21,7 @@ keypoints and the reprojected skeleton). Ctrl-C keeps what was read (offline) or
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -31,12 +32,19 @@ from pathlib import Path
 
 import numpy as np
 
+from videomocap.ahead import run_ahead
 from videomocap.atomic import atomic_path, write_text_atomic
 from videomocap.body import KEYPOINT_NAMES
 from videomocap.errors import FormatError, SourceError
 
 DEFAULT_FOV_DEG = 60.0  # a typical webcam's horizontal field of view
 LIVE_LAG = 4  # frames the live denoiser holds back (133 ms at 30 fps)
+# live capture reads, detects and lifts up to this many frames ahead of the fit, in a worker
+# thread (ahead.run_ahead): on two cores a frame costs the longer stage, not both
+LIVE_AHEAD = 2
+# and the keypoint model there runs on one thread: the fit has the other core (on the 640x480
+# sample, 29-34 fps against 24-27 with two threads fighting the fit for it)
+LIVE_DETECTOR_THREADS = 1
 LIVE_FLOOR_FRAMES = 30  # fitted frames before the live floor (and the AMC's level) is fixed
 DEFAULT_WEBCAM = "v4l2:0"
 
@@ -52,9 +60,11 @@ class CaptureSummary:
     seconds: float = 0.0
     loop_seconds: float = 0.0  # live: from the first frame on (start-up excluded)
     loop_cpu_seconds: float = 0.0  # live: the process's CPU time over the same span (all threads)
-    frame_seconds: list[float] = field(default_factory=list)  # live: wall time of each frame's step
+    # live: each frame's wall time from its read (the pipeline's, after the source's queue) to its fit
+    frame_seconds: list[float] = field(default_factory=list)
     interrupted: bool = False
     live: bool = False
+    dropped: int = 0  # live: frames a camera's reader thread discarded because the capture was behind
     outputs: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -63,13 +73,17 @@ class CaptureSummary:
 
     def line(self) -> str:
         how = " (stopped by Ctrl-C)" if self.interrupted else ""
+        behind = f", {self.dropped} camera frames dropped (the capture fell behind)" if self.dropped else ""
         return (f"{self.frames} frames in {self.seconds:.1f} s ({self.fps:.1f} fps), {self.fitted} fitted, "
-                f"{self.failures} failures, {self.reinitialised} re-initialisations{how}")
+                f"{self.failures} failures, {self.reinitialised} re-initialisations{behind}{how}")
 
 
 def is_depth_input(spec) -> bool:
-    """``.oni`` files, ``openni2:`` devices and depth image sequences go to the depth pipeline."""
-    if spec is None:
+    """``.oni`` files, ``openni2:`` devices and depth image sequences go to the depth pipeline
+    (a ``FrameSource`` the caller opened goes to the colour one)."""
+    from videomocap.sources import FrameSource
+
+    if spec is None or isinstance(spec, FrameSource):
         return False
     text = os.fspath(spec) if not isinstance(spec, int) else str(spec)
     if text.startswith("openni2:") or text.lower().endswith(".oni"):
@@ -144,17 +158,17 @@ def _write_json(path: str | Path, value: object) -> None:
     write_text_atomic(path, json.dumps(value, separators=(",", ":")))
 
 
-def make_detector(person: tuple[float, float, float, float] | None = None):
+def make_detector(person: tuple[float, float, float, float] | None = None, threads: int = 2):
     """The keypoint model (``videomocap.detection``): a callable RGB image -> ``(24, 3)``,
     tracking from frame to frame (the person inside the ``person`` box of the first frame, if
-    given)."""
+    given); ``threads``: ONNX Runtime's intra-op threads."""
     try:
         from videomocap import detection
     except ImportError:
         raise SourceError("no keypoint model: videomocap.detection is not available; give keypoints with "
                           "--keypoints-in FILE") from None
     try:
-        model = detection.KeypointDetector()
+        model = detection.KeypointDetector(threads=threads)
     except (OSError, ValueError) as error:
         raise SourceError(f"the keypoint model cannot be loaded ({error}); give keypoints with --keypoints-in FILE"
                           ) from None
@@ -241,8 +255,10 @@ def draw_overlay(image: np.ndarray, keypoints: np.ndarray | None, joints_camera:
 
 
 def _open(spec, source_options):
-    from videomocap.sources import open_source
+    from videomocap.sources import FrameSource, open_source
 
+    if isinstance(spec, FrameSource):  # opened by the caller (e.g. a paced LiveSource); closed here
+        return spec
     if spec is None:
         try:
             return open_source(DEFAULT_WEBCAM, **source_options)
@@ -434,7 +450,7 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
     rows: dict[str, list] = {"index": [], "stamp": [], "kp": [], "camera_dofs": []}
     with _open(spec, source_options) as source:
         if given is None and detector is None:
-            detector = make_detector(person)
+            detector = make_detector(person, threads=LIVE_DETECTOR_THREADS)
         fps = float(source.fps or 30.0)
         first = None
         frames = iter(source)
@@ -481,10 +497,20 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
             rows["camera_dofs"].extend(block)
             pending.clear()
 
-        def step(frame):
-            began = time.perf_counter()
-            kp = _keypoints_of(frame, given, detector)
-            observed, lifted = lifting.step(kp) if lifting is not None else (kp, None)
+        def detected():
+            # the first stage, in a worker thread (ahead.run_ahead): read the frame, find its
+            # keypoints and lift them; none of it depends on the fit of the frames before
+            reads = 0
+            for frame in itertools.chain([first], frames):
+                taken = time.perf_counter()
+                kp = _keypoints_of(frame, given, detector)
+                observed, lifted = lifting.step(kp) if lifting is not None else (kp, None)
+                yield frame, taken, kp, observed, lifted
+                reads += 1
+                if max_frames is not None and reads >= max_frames:
+                    return
+
+        def step(frame, taken, kp, observed, lifted):
             result = fitter.fit(observed, lifted=lifted)
             rows["index"].append(frame.index)
             rows["stamp"].append(frame.timestamp)
@@ -504,29 +530,28 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
                 emit(denoiser.push(dofs, result.joint_confidence))
             else:
                 emit(dofs if dofs is not None else np.full(skeleton.n_dofs, np.nan))
-            summary.frame_seconds.append(time.perf_counter() - began)
+            summary.frame_seconds.append(time.perf_counter() - taken)  # from the frame's read to its fit
             return kp, result
 
         def images():
             bar = _bar(max_frames or source.frame_count, progress, "capture")
             state["loop_start"] = time.perf_counter()
             state["loop_cpu"] = time.process_time()
+            stages = run_ahead(detected(), depth=LIVE_AHEAD)
             try:
-                frame = first
-                while frame is not None:
-                    kp, result = step(frame)
+                for frame, taken, kp, observed, lifted in stages:
+                    kp, result = step(frame, taken, kp, observed, lifted)
                     bar.update(1)
                     if overlay is not None:
                         positions = forward_kinematics(skeleton, result.dofs) @ CAMERA_FROM_WORLD.T
                         yield draw_overlay(frame.color, kp, positions if result.fitted else None, skeleton.parents,
                                            cam, skeleton.names)
-                    if max_frames is not None and summary.frames >= max_frames:
-                        return
-                    frame = next(frames, None)
             except KeyboardInterrupt:
                 summary.interrupted = True
             finally:
+                stages.close()  # the worker stops before the source closes
                 bar.close()
+                summary.dropped = int(getattr(source, "dropped", 0))
 
         try:
             if overlay is not None:
