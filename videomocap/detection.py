@@ -127,16 +127,18 @@ def heatmap_peaks(prob: np.ndarray, stride: int) -> np.ndarray:
     flat = prob.reshape(k, -1).argmax(axis=1)
     i, j = flat // w, flat % w
     rows = np.arange(k)
-    logp = np.log(np.maximum(prob, 1e-30))
+
+    def logp(ii, jj):  # the log-probability of the cells (ii, jj), one per keypoint
+        return np.log(np.maximum(prob[rows, ii, jj], 1e-30))
 
     def offset(a, m, b, inner):
         curvature = a - 2 * m + b
         ok = inner & (curvature < 0)
         return np.clip(np.where(ok, 0.5 * (a - b) / np.where(ok, curvature, -1.0), 0.0), -0.5, 0.5)
 
-    m = logp[rows, i, j]
-    dx = offset(logp[rows, i, np.maximum(j - 1, 0)], m, logp[rows, i, np.minimum(j + 1, w - 1)], (j > 0) & (j < w - 1))
-    dy = offset(logp[rows, np.maximum(i - 1, 0), j], m, logp[rows, np.minimum(i + 1, h - 1), j], (i > 0) & (i < h - 1))
+    m = logp(i, j)
+    dx = offset(logp(i, np.maximum(j - 1, 0)), m, logp(i, np.minimum(j + 1, w - 1)), (j > 0) & (j < w - 1))
+    dy = offset(logp(np.maximum(i - 1, 0), j), m, logp(np.minimum(i + 1, h - 1), j), (i > 0) & (i < h - 1))
     padded = np.pad(prob, ((0, 0), (r, r), (r, r)))
     mass = np.array([padded[n, i[n]:i[n] + 2 * r + 1, j[n]:j[n] + 2 * r + 1].sum() for n in rows])
     return np.stack([stride * (j + dx) + (stride - 1) / 2, stride * (i + dy) + (stride - 1) / 2, mass], axis=1)

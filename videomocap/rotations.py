@@ -28,6 +28,21 @@ def _check_order(order: str) -> str:
     return order
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products over the last axis of ``a (..., 3)`` and ``b (..., 3)`` (broadcast): the
+    same arithmetic as ``np.cross``, which costs several times more on the small arrays of the
+    fitters' inner loops."""
+    a, b = np.asarray(a), np.asarray(b)
+    return np.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+
+
 def axis_rotation(axis: str, angle: np.ndarray) -> np.ndarray:
     """Rotation about one coordinate axis: ``axis_rotation("X", a)`` is ``Rx(a)``.
 

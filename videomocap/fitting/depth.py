@@ -55,6 +55,7 @@ import numpy as np
 from videomocap.body import Body
 from videomocap.fitting.body_model import CapsuleBody, Kinematics, SurfaceModel
 from videomocap.fitting.segmentation import Plane, Segmentation, dilate, nearest_set_pixel
+from videomocap.rotations import cross
 from videomocap.skeleton import Skeleton
 
 # The dofs the fitter moves; the others (wrists, hands, fingers, toes) stay at zero: a
@@ -170,18 +171,6 @@ def fit_plane_open3d(points: np.ndarray, *, threshold: float = 0.025, iterations
     scale = np.linalg.norm(normal)
     normal, offset = normal / scale, float(model[3]) / scale
     return Plane(-normal, -offset) if offset < 0 else Plane(normal, offset)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross products of ``a (N, 3)`` and ``b (N, 3)`` (np.cross costs more at this size)."""
-    return np.stack(
-        [
-            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
-        ],
-        axis=1,
-    )
 
 
 # ----------------------------------------------------------------------------- settings and results
@@ -524,7 +513,7 @@ class DepthFitter:
         skew[0, :, 2], skew[2, :, 0] = -omega[:, 1], omega[:, 1]
         skew[1, :, 0], skew[0, :, 1] = -omega[:, 2], omega[:, 2]
         dq = (q @ skew.reshape(3, A * 3)).reshape(len(q), A, 3)
-        dq -= _cross(omega, pivots[active])[None]
+        dq -= cross(omega, pivots[active])[None]
         dq *= self._ancestor_of_column[bone][..., None]
         dq[:, self._translation_slots, self._translation_axes] = 1.0
         if not with_lengths:

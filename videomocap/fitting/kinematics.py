@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from videomocap.body import Body
+from videomocap.rotations import cross
 from videomocap.skeleton import Skeleton
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
@@ -67,53 +68,82 @@ class LandmarkKinematics:
         scatter = np.zeros((self.n_keypoints, len(rows)))
         scatter[self.keypoint, np.arange(len(rows))] = 1.0
         self._scatter = scatter
+        # ``evaluate``'s plan, vectorised over the planned joints P: per joint its local rotation
+        # is C E_1 .. E_m C^T (C its ASF axis matrix, E its channels' elementary rotations, last
+        # applied first); each channel's axis is the parent's frame times a column of a partial
+        # product of that chain (slot k: C E_1 .. E_k, before the (k+1)-th factor)
+        plan_joints = [j for j, _, _ in self._plan]
+        self._plan_axes = np.stack([skeleton.axes[j] for j in plan_joints]).astype(np.float64)  # (P, 3, 3)
+        slots = np.full((len(plan_joints), 3), -1, dtype=np.int64)  # elementary index per slot
+        channel_slot, channel_axis, channel_joint = [], [], []
+        n = 0
+        for p, (j, columns, order) in enumerate(self._plan):
+            if len(columns) > 3:
+                raise ValueError(f"joint {skeleton.names[j]}: more than 3 rotation channels")
+            for k, i in enumerate(range(len(columns) - 1, -1, -1)):  # slot k: channel i, last applied first
+                slots[p, k] = n + i
+            for i in range(len(columns)):
+                k = len(columns) - 1 - i
+                channel_slot.append((p, k))
+                channel_axis.append(_AXIS[order[i]])
+                channel_joint.append(j)
+            n += len(columns)
+        self._slots = slots
+        # per elementary rotation (the order of ``_rotation_columns``): its joint's plan row, slot, axis
+        self._channel_row = np.array([r for r, _ in channel_slot], dtype=np.int64)
+        self._channel_k = np.array([k for _, k in channel_slot], dtype=np.int64)
+        self._channel_axis = np.array(channel_axis, dtype=np.int64)
+        self._channel_parent = np.array([skeleton.parents[j] for j in channel_joint], dtype=np.int64)
+        self._chain = [(int(j), int(skeleton.parents[j]), p) for p, j in enumerate(plan_joints)]
+        parents = skeleton.parents
+        self._starts_from_parent = (parents[self.bone] >= 0)[:, None]
+        self._pivot_from_parent = (parents[self._rotation_joints] >= 0)[:, None]
+        self._pivot_joint = np.maximum(parents[self._rotation_joints], 0)
+        self._mask3 = np.ascontiguousarray(self._mask[..., None])
+        self._weight_column = self.weight[:, None]
+        self._total = self._scatter @ self.weight
 
     def evaluate(self, dofs: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Landmarks ``(K, 3)`` and (if asked) Jacobian ``(K, 3, D)`` for dofs ``(D,)``."""
         skeleton = self.skeleton
         dofs = np.asarray(dofs, dtype=np.float64)
         J = skeleton.n_joints
+        elementary = _elementary(self._rotation_letters, dofs[self._rotation_columns])
+        padded = np.concatenate([elementary, np.eye(3)[None]])  # index -1: no channel in that slot
+        partial = np.empty((4,) + self._plan_axes.shape)  # (slot, P, 3, 3): C E_1 .. E_slot
+        partial[0] = self._plan_axes
+        for k in range(3):
+            partial[k + 1] = partial[k] @ padded[self._slots[:, k]]
+        local = partial[3] @ self._plan_axes.transpose(0, 2, 1)  # (P, 3, 3)
         rotations = np.empty((J, 3, 3))
         positions = np.empty((J, 3))
-        elementary = _elementary(self._rotation_letters, dofs[self._rotation_columns])
-        axes: list[np.ndarray] = []
-        n = 0
-        for j, columns, order in self._plan:
-            parent = skeleton.parents[j]
-            frame = rotations[parent] if parent >= 0 else np.eye(3)
-            c = skeleton.axes[j]
-            p = frame @ c
-            # channels last-applied first: omega_i = R_parent C E_n .. E_{i+1} e_i
-            joint_axes = [None] * len(columns)
-            for i in range(len(columns) - 1, -1, -1):
-                joint_axes[i] = p[:, _AXIS[order[i]]]
-                p = p @ elementary[n + i]
-            n += len(columns)
-            axes.extend(joint_axes)
-            rotations[j] = p @ c.T
+        for j, parent, p in self._chain:
             if parent < 0:
+                rotations[j] = local[p]
                 positions[j] = skeleton.root_position
                 for column, axis in self._translation:
                     positions[j, axis] += dofs[column]
             else:
+                rotations[j] = rotations[parent] @ local[p]
                 positions[j] = positions[parent] + rotations[j] @ skeleton.offsets[j]
-        starts = np.where((skeleton.parents[self.bone] >= 0)[:, None], positions[self.bone_parent],
-                          positions[0])
+        starts = np.where(self._starts_from_parent, positions[self.bone_parent], positions[0])
         points = starts + (rotations[self.bone] @ self.local[:, :, None])[:, :, 0]  # (A, 3)
-        landmarks = self._scatter @ (points * self.weight[:, None])
+        landmarks = self._scatter @ (points * self._weight_column)
         if not jacobian:
             return landmarks, None
-        pivots = np.where((skeleton.parents[self._rotation_joints] >= 0)[:, None],
-                          positions[np.maximum(skeleton.parents[self._rotation_joints], 0)], positions[0])
+        columns = partial[self._channel_k, self._channel_row, :, self._channel_axis]  # (Dr, 3)
+        frames = np.where((self._channel_parent >= 0)[:, None, None], rotations[np.maximum(self._channel_parent, 0)],
+                          np.eye(3))
+        axes = (frames @ columns[:, :, None])[:, :, 0]  # omega per rotation channel (world)
+        pivots = np.where(self._pivot_from_parent, positions[self._pivot_joint], positions[0])
         lever = points[None, :, :] - pivots[:, None, :]  # (Dr, A, 3)
-        moved = np.cross(np.asarray(axes)[:, None, :], lever) * self._mask[..., None]  # (Dr, A, 3)
+        moved = cross(axes[:, None, :], lever) * self._mask3  # (Dr, A, 3)
         jac = np.zeros((self.n_keypoints, 3, skeleton.n_dofs))
         Dr = len(self._rotation_columns)
         per_key = (self._scatter @ moved.transpose(1, 0, 2).reshape(len(self.bone), Dr * 3)).reshape(-1, Dr, 3)
         jac[:, :, self._rotation_columns] = per_key.transpose(0, 2, 1)
-        total = self._scatter @ self.weight
         for column, axis in self._translation:
-            jac[:, axis, column] = total
+            jac[:, axis, column] = self._total
         return landmarks, jac
 
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from videomocap.body import KEYPOINT_NAMES, MIRROR_INDEX, Body
 from videomocap.fitting.kinematics import LandmarkKinematics
+from videomocap.rotations import cross
 from videomocap.skeleton import Skeleton, clip_dofs
 
 # world (x right, y up, z to the camera) -> camera (OpenCV: x right, y down, z forward)
@@ -289,6 +290,8 @@ class MonocularFitter:
         self._joint_params = np.flatnonzero(~np.any(self.A[self.root_columns] != 0, axis=0))
         limits = self.skeleton.limits
         self._limited = np.flatnonzero(np.isfinite(limits).any(axis=1))
+        self._rest_rows = np.eye(self.n_params)[self._joint_params]  # d joint params / d params
+        self._limited_rows = self.A[self._limited]  # d limited dofs / d params
         # temporal std per parameter, per frame at this rate
         scale = 30.0 / self.fps
         param_is_translation = np.array([np.any(self.A[self.translation_columns, i]) for i in range(self.n_params)])
@@ -755,7 +758,7 @@ class MonocularFitter:
             jac = jac @ self.A  # (K + 2, 3, n) w.r.t. the parameters
             lever = world - world[_K]
             for axis, column in enumerate(self._root_rotation_params):
-                jac[:, :, column] = np.cross(np.eye(3)[axis], lever)
+                jac[:, :, column] = cross(np.eye(3)[axis], lever)
         uv, duv = self._project(world[:_K], None if jac is None else jac[:_K])
         seen = weights > 0
         e = (uv - kp[:, :2]) / sigma  # (K, 2) in noise units
@@ -807,15 +810,13 @@ class MonocularFitter:
         # a weak pull of the joint angles towards the rest pose keeps unobserved angles finite
         rows.append(x[self._joint_params] / s.rest_std)
         if jacobian:
-            jrows.append(np.eye(self.n_params)[self._joint_params] / s.rest_std)
+            jrows.append(self._rest_rows / s.rest_std)
         values = dofs[self._limited]
         low, high = self.skeleton.limits[self._limited].T
         excess = values - np.clip(values, low, high)
         rows.append(excess / s.limit_std)
         if jacobian:
-            jl = np.zeros((len(self._limited), dofs.size))
-            jl[np.arange(len(self._limited)), self._limited] = (excess != 0) / s.limit_std
-            jrows.append(jl @ self.A)
+            jrows.append(((excess != 0) / s.limit_std)[:, None] * self._limited_rows)
         if self.floor is not None:
             normal, offset = self.floor
             for k in FOOT_POINTS:
