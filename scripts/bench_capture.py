@@ -20,11 +20,13 @@ clip is fitted offline and live, with and without the prior; metrics over the 17
 acceleration error (mm/frame^2), foot skating (m/s of the feet while on the floor), the
 fitter's speed (wall and CPU). Speed at 640x480 on the bundled sample: offline fps, live capture
 end to end (decode + keypoint model + fit + online smoother + AMC write): steady fps, CPU ms
-per frame over all threads, slowest frame steps, the load average.
+per frame over all threads, each frame's time from its read to its fit, the load average;
+the file read as fast as the capture takes it (throughput: ``live``) and as a 30 fps webcam
+delivers it (``live_camera``: frames dropped, latency); each the median of ``SPEED_RUNS`` runs.
 
     .venv/bin/python scripts/bench_capture.py [--split test|val] [--frames 120] [--clips 03_01,...]
-        [--quick] [--no-baseline] [--no-speed] [--detector [--detector-only]] [--set NAME=VALUE ...]
-        [--live-set ...] [--live-only] [--no-lift]
+        [--quick] [--no-baseline] [--no-speed | --speed-only] [--detector [--detector-only]]
+        [--set NAME=VALUE ...] [--live-set ...] [--live-only] [--no-lift]
         [--real]  (also: the real video in ../shared/data/real/video, needs the detector)
 """
 
@@ -272,16 +274,29 @@ def hold_gaps(dofs: np.ndarray) -> np.ndarray:
     return dofs[source]
 
 
-def live_speed(video: Path, tmp: Path, keypoints_in: Path | None = None, lift: bool = True) -> dict:
+def live_speed(video: Path, tmp: Path, keypoints_in: Path | None = None, lift: bool = True,
+               camera: bool = False) -> dict:
     """Live capture of ``video`` end to end (decode + keypoints + fit + online smoother + AMC
     write; the keypoint model unless ``keypoints_in``): steady frames/s from the first frame on
     (model loading excluded), the process's CPU time per frame (every thread: decoding, ONNX
-    Runtime, the fit), and the wall time of the slowest frames' steps."""
-    from videomocap.capture import capture
+    Runtime, the fit), and each frame's wall time from its read to its fit (``step_ms``).
 
-    summary = capture(video, tmp / "live.amc", keypoints_in=keypoints_in, live=True, progress=False, lift=lift)
+    Unpaced (the file read as fast as the capture takes it) the figures are the throughput; the
+    frames then wait for the fit, so ``step_ms`` includes a backlog. ``camera``: the file is
+    read as a webcam delivers it, at its frame rate on a ``LiveSource`` thread that drops the
+    oldest waiting frame when the capture is behind: ``dropped`` counts those, ``step_ms`` is
+    then the latency a webcam user sees (the denoiser's lag aside), and ``fps`` the frames
+    captured per second of video."""
+    from videomocap.capture import capture
+    from videomocap.sources import LiveSource, open_source
+
+    spec = video
+    if camera:
+        inner = open_source(video)
+        spec = LiveSource(inner, queue_size=2, pace=float(inner.fps or 30.0))
+    summary = capture(spec, tmp / "live.amc", keypoints_in=keypoints_in, live=True, progress=False, lift=lift)
     steps = 1000 * np.asarray(summary.frame_seconds)
-    return {
+    out = {
         "video": video.name,
         "keypoints": "file" if keypoints_in else "keypoint model",
         "lifting": lift,
@@ -294,6 +309,10 @@ def live_speed(video: Path, tmp: Path, keypoints_in: Path | None = None, lift: b
         "step_ms_max": round(float(steps.max()), 2),
         "load_average": round(os.getloadavg()[0], 2),
     }
+    if camera:
+        out["camera_fps"] = spec.pace
+        out["dropped"] = summary.dropped
+    return out
 
 
 def speed_on_sample(tmp: Path, lift: bool = True) -> dict:
@@ -317,9 +336,24 @@ def speed_on_sample(tmp: Path, lift: bool = True) -> dict:
     }
     out["live_keypoints_file"] = live_speed(data / "sample.mp4", tmp, data / "sample.keypoints.json", lift)
     try:
-        out["live"] = live_speed(data / "sample.mp4", tmp, lift=lift)
+        out["live"] = median_run(lambda: live_speed(data / "sample.mp4", tmp, lift=lift))
+        out["live_camera"] = median_run(lambda: live_speed(data / "sample.mp4", tmp, lift=lift, camera=True))
     except SourceError as error:  # no keypoint model (onnxruntime not installed)
         out["live"] = {"skipped": str(error)}
+    return out
+
+
+SPEED_RUNS = 5  # the machine's speed varies by half between runs minutes apart: report the median
+
+
+def median_run(run, runs: int = SPEED_RUNS) -> dict:
+    """``run()`` (a ``live_speed``) ``runs`` times: the run with the median ``steady_fps``, with
+    every run's ``steady_fps`` (and ``dropped``, for a camera) beside it."""
+    results = sorted((run() for _ in range(runs)), key=lambda r: r["steady_fps"])
+    out = dict(results[len(results) // 2])
+    out["steady_fps_runs"] = [r["steady_fps"] for r in results]
+    if "dropped" in out:
+        out["dropped_runs"] = [r["dropped"] for r in results]
     return out
 
 
@@ -516,6 +550,7 @@ def main(argv=None) -> int:
     parser.add_argument("--real", action="store_true", help="also the real video (needs the keypoint model)")
     parser.add_argument("--no-lift", action="store_true", help="fits (offline and live) without the lifting networks")
     parser.add_argument("--live-only", action="store_true", help="live runs only (latency), no offline fits")
+    parser.add_argument("--speed-only", action="store_true", help="only the speed runs on the sample (no clips)")
     parser.add_argument(
         "--set", action="append", default=[], metavar="NAME=VALUE", help="offline FitSettings override (repeatable)"
     )
@@ -527,6 +562,10 @@ def main(argv=None) -> int:
     if args.detector_only and not args.detector:
         parser.error("--detector-only needs --detector")
     clips = args.clips.split(",") if args.clips else list(SPLITS[args.split])
+    if args.speed_only:
+        if args.no_speed:
+            parser.error("--speed-only and --no-speed exclude each other")
+        clips = []
     offline_settings = parse_settings(args.set, FitSettings())
     live_settings = parse_settings(args.live_set, LIVE_SETTINGS)
     report: dict = {
