@@ -69,7 +69,8 @@ def render_inputs(root: Path) -> Path:
 
 
 def noise_videos(folder: Path, count: int, frames: int = 100) -> list[Path]:
-    """``count`` mp4v videos of 320 x 240 noise (each takes a few tenths of a second to decode)."""
+    """``count`` mp4v videos of 320 x 240 noise (100 frames take 30-300 ms to decode, depending
+    on the hour; the noise is drawn for 10 frames and rolled, as drawing is slower than coding)."""
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(1)
     paths = []
@@ -77,8 +78,9 @@ def noise_videos(folder: Path, count: int, frames: int = 100) -> list[Path]:
         path = folder / f"noise{k}.mp4"
         writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
         base = rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)
+        noise = [rng.integers(0, 40, (240, 320, 3), dtype=np.uint8) for _ in range(min(frames, 10))]
         for i in range(frames):
-            writer.write(np.roll(base, 3 * i + k, axis=1) ^ rng.integers(0, 40, (240, 320, 3), dtype=np.uint8))
+            writer.write(np.roll(base, 3 * i + k, axis=1) ^ np.roll(noise[i % len(noise)], i, axis=0))
         writer.release()
         paths.append(path)
     return paths
@@ -316,7 +318,9 @@ def check_resumed(videos: list[Path], out: Path, first: list[dict], second: list
 
 
 def test_sigint_mid_batch_then_rerun_skips_the_finished_inputs(tmp_path):
-    videos = noise_videos(tmp_path / "noise", 8)
+    # 16 x 300 frames: on a fast hour 100 frames decode in 30 ms, and 8 x 100 could all finish
+    # between the first manifest line and the SIGINT's arrival
+    videos = noise_videos(tmp_path / "noise", 16, frames=300)
     out = tmp_path / "out"
     first, second = sigint_then_rerun(tmp_path / "noise", out, ["--workers", "1"])
     check_resumed(videos, out, first, second)

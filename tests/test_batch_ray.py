@@ -140,7 +140,7 @@ def test_a_ray_worker_killed_mid_item_loses_and_duplicates_nothing(engine, tmp_p
 
 
 def test_sigint_of_a_driver_on_the_cluster_then_rerun(engine, tmp_path):
-    videos = noise_videos(tmp_path / "noise", 8)
+    videos = noise_videos(tmp_path / "noise", 16, frames=300)  # as test_batch's: longer than the SIGINT's way
     address = ray.get_runtime_context().gcs_address
     out = tmp_path / "out"
     first, second = sigint_then_rerun(tmp_path / "noise", out, ["--engine", "ray", "--address", address,
