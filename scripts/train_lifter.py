@@ -610,7 +610,92 @@ def export(checkpoint: Path, output: Path | None = None) -> int:
     }
     sidecar.write_text(json.dumps(document, indent=1) + "\n")
     print(json.dumps({"onnx": str(output), "sha256": document["sha256"], "val": state["val"]}))
+    if future == 0:  # live capture runs it one window at a time
+        window_form(output)
     return 0
+
+
+def window_form(source: Path, output: Path | None = None) -> Path:
+    """The causal lifter ``source`` (``export``'s dilated ONNX) in its strided form for exactly
+    one window (VideoPose3D's training trick: the same folded weights, kernels 3 at stride 3
+    instead of dilation 3 ** k, each residual every third frame from the second): input ``(B,
+    75, receptive field)``, output ``(B, 72, 1)``, the dilated model's answer for the window's
+    last frame at about a tenth of the arithmetic (it computes no output but that one). Live
+    capture (``lifting.OnlineLifter``) runs it, the flip test as a batch of two, when its sidecar
+    names ``source``'s sha256. Written beside ``source`` as ``<stem>_window.onnx`` + ``.json``
+    unless ``output``; checked against ``source`` on random windows."""
+    import onnx
+    import onnxruntime as ort
+    from onnx import TensorProto, helper, numpy_helper
+
+    from videomocap.atomic import atomic_path
+    from videomocap.fitting.lifting import N_FEATURES, N_KEYPOINTS, receptive_field_of, window_model_path
+    from videomocap.prior.model import sha256
+
+    source = Path(source)
+    output = Path(output) if output is not None else window_model_path(source)
+    rf = receptive_field_of(source)
+    graph = onnx.load(str(source)).graph
+    arrays = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
+    convs = [(arrays[n.input[1]], arrays[n.input[2]]) for n in graph.node if n.op_type == "Conv"]
+    blocks = (len(convs) - 2) // 2
+    if len(convs) != 2 * blocks + 2 or blocks < 1 or 3 ** (blocks + 1) != rf:
+        raise SystemExit(f"{source}: {len(convs)} convolutions and a {rf}-frame window: not an export() lifter")
+    weights, nodes = [], []
+
+    def conv(x: str, k: int, out: str, stride: int) -> str:
+        w, b = convs[k]
+        weights.extend([numpy_helper.from_array(w, f"w{k}"), numpy_helper.from_array(b, f"b{k}")])
+        nodes.append(helper.make_node("Conv", [x, f"w{k}", f"b{k}"], [out], strides=[stride]))
+        return out
+
+    def relu(x: str) -> str:
+        nodes.append(helper.make_node("Relu", [x], [x + "_relu"]))
+        return x + "_relu"
+
+    for name, value in (("from", 1), ("to", 2**62), ("axis", 2), ("step", 3)):
+        weights.append(numpy_helper.from_array(np.array([value], np.int64), name))
+    x = relu(conv("features", 0, "expand", 3))
+    for i in range(blocks):
+        nodes.append(helper.make_node("Slice", [x, "from", "to", "axis", "step"], [f"residual{i}"]))
+        y = relu(conv(relu(conv(x, 1 + 2 * i, f"conv{i}", 3)), 2 + 2 * i, f"point{i}", 1))
+        nodes.append(helper.make_node("Add", [f"residual{i}", y], [f"block{i}"]))
+        x = f"block{i}"
+    conv(x, len(convs) - 1, "landmarks", 1)
+    inputs = [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["batch", N_FEATURES, rf])]
+    outputs = [helper.make_tensor_value_info("landmarks", TensorProto.FLOAT, ["batch", 3 * N_KEYPOINTS, 1])]
+    model = helper.make_model(helper.make_graph(nodes, "lifter_window", inputs, outputs, weights),
+                              opset_imports=[helper.make_opsetid("", 17)],
+                              producer_name="videomocap scripts/train_lifter.py")
+    onnx.checker.check_model(model)
+    with atomic_path(output, suffix=".onnx") as tmp:
+        onnx.save(model, str(tmp))
+    windows = np.random.default_rng(0).standard_normal((3, N_FEATURES, rf)).astype(np.float32)
+    dilated = ort.InferenceSession(str(source), providers=["CPUExecutionProvider"])
+    strided = ort.InferenceSession(str(output), providers=["CPUExecutionProvider"])
+    reference = np.concatenate([dilated.run(None, {"features": w[None]})[0] for w in windows])
+    got = strided.run(None, {"features": windows})[0]
+    error = float(np.abs(got - reference).max())
+    if error > 1e-4:
+        output.unlink()
+        raise SystemExit(f"{output}: differs from {source} by {error} on random windows")
+    shown = source.resolve().relative_to(REPO) if source.resolve().is_relative_to(REPO) else source
+    document = {
+        "what": f"{source.name} in its strided form for one {rf}-frame window (videomocap.fitting.lifting."
+        "OnlineLifter): the same weights, the answer for the window's last frame only",
+        "source": source.name,
+        "source_sha256": sha256(source),
+        "training": f"none of its own: {source.name}'s weights (its sidecar says what they were trained on)",
+        "receptive_field": rf,
+        "input": {"name": "features", "shape": ["B", N_FEATURES, rf]},
+        "output": {"name": "landmarks", "shape": ["B", 3 * N_KEYPOINTS, 1]},
+        "max_abs_difference_to_source": error,
+        "command": f"python scripts/train_lifter.py --window {shown}",
+        "sha256": sha256(output),
+    }
+    output.with_suffix(".json").write_text(json.dumps(document, indent=1) + "\n")
+    print(json.dumps({"window_onnx": str(output), "sha256": document["sha256"], "max_abs_difference": error}))
+    return output
 
 
 def main(argv=None) -> int:
@@ -640,7 +725,13 @@ def main(argv=None) -> int:
                         help="export CHECKPOINT to models/lifter.onnx, or a causal one to models/lifter_live.onnx "
                         "(+ sidecar), instead of training")
     parser.add_argument("--onnx", type=Path, default=None, help="with --export: write here instead")
+    parser.add_argument("--window", type=Path, default=None, metavar="ONNX",
+                        help="write a causal lifter's one-window form beside it (ONNX_window.onnx; export does it "
+                        "for causal runs), instead of training")
     args = parser.parse_args(argv)
+    if args.window is not None:
+        window_form(args.window)
+        return 0
     if args.export is not None:
         return export(args.export, args.onnx)
     return train(args)

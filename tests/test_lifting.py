@@ -236,6 +236,31 @@ def test_the_shipped_live_lifter_is_causal_and_lifts_a_held_out_clip_frame_by_fr
     assert np.isnan(online.push(np.zeros((K, 3)), INTRINSICS)).all()  # a frame it cannot lift
 
 
+def test_the_shipped_live_lifter_runs_in_its_one_window_form_with_the_same_answers():
+    """``models/lifter_live_window.onnx`` (``scripts/train_lifter.py --window``) names the shipped
+    live model and gives, frame by frame on the held-out clip, what the model itself gives."""
+    import json
+
+    from videomocap.prior.model import sha256
+
+    window = lifting.window_model_path(lifting.LIVE_MODEL_PATH)
+    if not window.exists():
+        pytest.fail(f"{window}: missing; make it with scripts/train_lifter.py --window {lifting.LIVE_MODEL_PATH}")
+    sidecar = json.loads(window.with_suffix(".json").read_text())
+    assert sidecar["source_sha256"] == sha256(lifting.LIVE_MODEL_PATH), "made from another live model"
+    assert sidecar["sha256"] == sha256(window)
+    live = lifting.Lifter(lifting.LIVE_MODEL_PATH)
+    strided, dilated = lifting.OnlineLifter(live), lifting.OnlineLifter(live, strided=False)
+    assert strided.strided is not None and dilated.strided is None
+    pixels, _ = held_out_case(40)
+    kp = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1)
+    kp[10:14, :20, 2] = 0.0  # a few frames it cannot lift (4 keypoints left)
+    got = np.array([strided.push(k, INTRINSICS) for k in kp])
+    expected = np.array([dilated.push(k, INTRINSICS) for k in kp])
+    assert np.isnan(got).any() and (np.isnan(got) == np.isnan(expected)).all()
+    np.testing.assert_allclose(got, expected, atol=1e-5)
+
+
 def test_live_lifting_scales_each_frame_as_the_clip_so_far_and_gates_as_offline():
     """``monocular.LiveLift``: frame t's landmarks are the causal lifter's, scaled to the body by
     the median torso of frames 0..t, so the last frame matches the offline scaling of the whole

@@ -199,6 +199,46 @@ def test_a_causal_run_targets_each_windows_last_frame_and_exports_as_the_live_li
     np.testing.assert_allclose(lifter._run(rows), expected, atol=1e-4)
 
 
+def test_a_causal_export_writes_its_one_window_form_which_live_lifting_runs(tmp_path):
+    """``export`` of a causal run also writes ``window_form``: the torch model's strided form on
+    each window (an independent computation of the same answer), which ``OnlineLifter`` runs
+    while its sidecar names the exported model, and not once the model changes."""
+    import train_lifter
+
+    model = trained_looking_model(5)
+    onnx = exported(tmp_path, model, future=0)
+    window = lifting.window_model_path(onnx)
+    assert window == tmp_path / "lifter_window.onnx" and window.exists()
+    sidecar = json.loads(window.with_suffix(".json").read_text())
+    assert sidecar["receptive_field"] == 27 and sidecar["max_abs_difference_to_source"] < 1e-4
+    rng = np.random.default_rng(5)
+    kp = np.concatenate([rng.uniform(200, 440, (40, 24, 2)), rng.uniform(0.3, 1.0, (40, 24, 1))], -1)
+    intrinsics = (500.0, 505.0, 320.0, 240.0)
+    live = lifting.Lifter(onnx)
+    online = lifting.OnlineLifter(live)
+    assert online.strided is not None
+    got = np.array([online.push(k, intrinsics) for k in kp])
+    rows, _ = lifting.features(kp, intrinsics)
+    model.strided = True
+    with torch.no_grad():  # frame t: the strided torch model on frames t-26 .. t, flipped and not
+        padded = np.concatenate([np.repeat(rows[:1], 26, 0), rows])
+        for t in (0, 13, 39):
+            frames = padded[t : t + 27]
+            plain = model(torch.from_numpy(frames.T[None].copy())).numpy()[0, :, 0].reshape(24, 3)
+            flipped = model(torch.from_numpy(lifting.mirrored(frames).T[None].copy())).numpy()[0, :, 0]
+            expected = 0.5 * (plain + lifting.mirrored_output(flipped.reshape(24, 3)))
+            np.testing.assert_allclose(got[t], expected, atol=1e-4)
+    plain = lifting.OnlineLifter(live, strided=False)  # the dilated model on each window
+    np.testing.assert_allclose(np.array([plain.push(k, intrinsics) for k in kp]), got, atol=1e-5)
+    other = tmp_path / "other"
+    other.mkdir()
+    exported(other, trained_looking_model(6), future=0)  # the model trained again, its window form not made
+    onnx.write_bytes((other / "lifter.onnx").read_bytes())
+    assert lifting.OnlineLifter(lifting.Lifter(onnx)).strided is None
+    with pytest.raises(SystemExit, match="not an export"):
+        train_lifter.window_form(Path(__file__).resolve().parents[1] / "models" / "keypoints.onnx", tmp_path / "k.onnx")
+
+
 def test_keypoint_dropout_takes_keypoints_away_as_occlusion_or_framing_would():
     import train_lifter
 

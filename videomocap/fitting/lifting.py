@@ -8,7 +8,8 @@ least ``MIN_POINTS`` confident keypoints). Offline: a centred window of the mode
 field (its sidecar's ``receptive_field``; ``RECEPTIVE_FIELD`` for a sidecar that does not say)
 frames, the clip's ends repeated. Live (``OnlineLifter``): ``models/lifter_live.onnx``, a causal
 model (its sidecar's ``future_frames`` 0: the window ends at the frame it lifts), one frame at a
-time. The network (``models/lifter.onnx``, trained by
+time, in its strided one-window form (``models/lifter_live_window.onnx``: the same weights,
+about a tenth of the arithmetic) when that names the model's sha256. The network (``models/lifter.onnx``, trained by
 ``scripts/train_lifter.py`` on CMU train clips: renders through the keypoint model, and CMU
 poses with the detector's errors) is a dilated temporal convolution after VideoPose3D (Pavllo et
 al., CVPR 2019), run with onnxruntime.
@@ -132,21 +133,34 @@ def future_frames_of(path: str | Path, receptive_field: int) -> int:
     return value
 
 
+def window_model_path(path: str | Path) -> Path:
+    """Where the one-window form of the lifter at ``path`` lives: ``<stem>_window.onnx`` beside
+    it (``scripts/train_lifter.py --window``)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}_window.onnx")
+
+
+def _session(path: Path, threads: int):
+    try:
+        import onnxruntime as ort
+    except ImportError as error:  # pragma: no cover - a runtime dependency
+        raise SourceError("lifting needs onnxruntime (pip install onnxruntime)") from error
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = int(threads)
+    options.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
 class Lifter:
     """The shipped lifting network on onnxruntime (one thread by default: the fit runs beside it)."""
 
     def __init__(self, path: str | Path = MODEL_PATH, threads: int = 1, flip: bool = True):
-        try:
-            import onnxruntime as ort
-        except ImportError as error:  # pragma: no cover - a runtime dependency
-            raise SourceError("lifting needs onnxruntime (pip install onnxruntime)") from error
         path = Path(path)
         if not path.exists():
             raise SourceError(f"{path}: no lifting model (build it with scripts/train_lifter.py)")
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = int(threads)
-        options.inter_op_num_threads = 1
-        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        self.path = path
+        self.threads = int(threads)
+        self.session = _session(path, threads)
         self.input = self.session.get_inputs()[0].name
         self.flip = flip
         self.receptive_field = receptive_field_of(path)
@@ -183,13 +197,18 @@ class OnlineLifter:
     ``(24, 3)`` pelvis-relative camera-frame landmarks (NaN where it cannot lift the frame). The
     window holds the last ``receptive_field`` frames' features, the first frame repeated before
     it, as ``Lifter.lift`` pads a clip; a frame with too few keypoints enters the window as the
-    last liftable one. On a clip whose every frame it can lift it gives what ``Lifter.lift`` gives."""
+    last liftable one. On a clip whose every frame it can lift it gives what ``Lifter.lift`` gives.
 
-    def __init__(self, lifter: Lifter):
+    Each window runs through the model's strided one-window form (``window_model_path``) when its
+    sidecar names the model's sha256 (``strided``; the flip test as a batch of two), else through
+    the model itself."""
+
+    def __init__(self, lifter: Lifter, strided: bool = True):
         if lifter.future != 0:
             raise SourceError(f"live lifting needs a causal lifter (future_frames 0), not {lifter.future}")
         self.lifter = lifter
         self.window: np.ndarray | None = None  # (RF, F)
+        self.strided = _window_session(lifter) if strided else None
 
     def push(self, keypoints: np.ndarray, intrinsics) -> np.ndarray:
         rows, ok = features(np.asarray(keypoints)[None], intrinsics)
@@ -200,7 +219,35 @@ class OnlineLifter:
         self.window = np.concatenate([self.window[1:], rows if ok[0] else self.window[-1:]], axis=0)
         if not ok[0]:
             return np.full((N_KEYPOINTS, 3), np.nan)
-        return self.lifter._predict(self.window, padded=False)[0]
+        if self.strided is None:
+            return self.lifter._predict(self.window, padded=False)[0]
+        x = self.window.T[None] if not self.lifter.flip else np.stack([self.window.T, mirrored(self.window).T])
+        y = self.strided.run(None, {"features": np.ascontiguousarray(x, dtype=np.float32)})[0][:, :, 0]
+        out = y.reshape(-1, N_KEYPOINTS, 3).astype(np.float64)
+        return out[0] if not self.lifter.flip else 0.5 * (out[0] + mirrored_output(out[1]))
+
+
+def _window_session(lifter: Lifter):
+    """An onnxruntime session on ``lifter``'s one-window form, or None when there is none or its
+    sidecar does not name ``lifter``'s file (a lifter trained again without ``--window``)."""
+    import json
+
+    from videomocap.prior.model import sha256
+
+    path = window_model_path(lifter.path)
+    sidecar = path.with_suffix(".json")
+    if not path.exists() or not sidecar.exists():
+        return None
+    try:
+        document = json.loads(sidecar.read_text())
+    except json.JSONDecodeError as error:
+        raise SourceError(f"{sidecar}: not JSON ({error})") from None
+    if document.get("source_sha256") != sha256(lifter.path):
+        return None
+    if document.get("receptive_field") != lifter.receptive_field:
+        raise SourceError(f"{sidecar}: a {document.get('receptive_field')}-frame window for {lifter.path.name}, "
+                          f"whose window is {lifter.receptive_field} frames")
+    return _session(path, lifter.threads)
 
 
 @lru_cache(maxsize=2)
