@@ -126,3 +126,13 @@ def test_bad_shapes_raise_value_error():
         rot.matrix_to_quaternion(np.zeros((3, 4)))
     with pytest.raises(ValueError, match="shape"):
         rot.sixd_to_matrix(np.zeros(5))
+
+
+def test_cross_is_numpys_cross_product_with_broadcasting():
+    cross = rot.cross
+    rng = np.random.default_rng(4)
+    for shape_a, shape_b in (((3,), (3,)), ((5, 3), (3,)), ((4, 1, 3), (1, 6, 3)), ((2, 7, 3), (2, 7, 3))):
+        a, b = rng.normal(size=shape_a), rng.normal(size=shape_b)
+        np.testing.assert_allclose(cross(a, b), np.cross(a, b), rtol=0, atol=1e-15)
+    x, y = np.eye(3)[0], np.eye(3)[1]
+    np.testing.assert_array_equal(cross(x, y), np.eye(3)[2])  # right-handed
