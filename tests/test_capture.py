@@ -76,6 +76,17 @@ def test_capture_writes_amc_asf_joints_keypoints_and_overlay(offline):
     assert (video.get(cv2.CAP_PROP_FRAME_WIDTH), video.get(cv2.CAP_PROP_FRAME_HEIGHT)) == (640, 480)
 
 
+def test_the_amc_states_the_inputs_frame_rate_which_export_reads_back(offline, tmp_path):
+    """AMC has no rate field: the capture's says 30 fps in a comment (the spec reader skips it),
+    so ``load_amc`` and ``export`` do not take the 30 fps take for a 120 fps CMU clip."""
+    header = (offline / "walk.amc").read_text().splitlines()[:4]
+    assert "# frame rate: 30 fps" in header
+    assert load_amc(offline / "walk.amc", load_asf(offline / "walk.asf")).fps == 30.0
+    assert main(["export", "--amc", str(offline / "walk.amc"), "-o", str(tmp_path / "walk.bvh")]) == 0
+    frame_time = [line for line in (tmp_path / "walk.bvh").read_text().splitlines() if line.startswith("Frame Time")]
+    assert frame_time and abs(float(frame_time[0].split(":")[1]) - 1 / 30) < 1e-6
+
+
 def test_amc_reads_back_in_an_independent_spec_reader(offline):
     skeleton = load_asf(offline / "walk.asf")
     motion = load_amc(offline / "walk.amc", skeleton, fps=30.0)

@@ -66,7 +66,8 @@ def frames():
 def _check_outputs(summary, out: Path, n: int):
     assert summary["frames"] == n and summary["fitted"] >= n // 2
     skeleton = load_asf(out / "take.asf")
-    motion = load_amc(out / "take.amc", skeleton, fps=30)
+    motion = load_amc(out / "take.amc", skeleton)
+    assert motion.fps == 30  # the rate the AMC states (the sequences' 30 fps), not CMU's 120
     assert motion.n_frames == summary["amc_frames"] > 0
     assert np.all(np.isfinite(motion.dofs))
     # the ASF carries the fitted lengths (metres in the summary)

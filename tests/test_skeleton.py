@@ -245,3 +245,22 @@ def test_fps_defaults_follow_cmu(cmu_dir):
     assert load_amc(CMU / "60" / "60_01.amc.gz", skeleton).fps == 60.0
     assert load_amc(CMU / "60" / "60_01.amc.gz", skeleton, fps=30).fps == 30.0
     assert Skeleton.from_asf(acclaim.read_asf(CMU / "60" / "60.asf.gz")).n_dofs == skeleton.n_dofs
+
+
+@needs_cmu
+def test_a_written_amc_states_its_rate_and_reads_back_at_it(tmp_path):
+    from videomocap.skeleton import rate_comment, stated_fps
+
+    skeleton = load_asf(CMU / "01" / "01.asf.gz")
+    dofs = np.zeros((5, skeleton.n_dofs))
+    for fps in (30.0, 29.97, 120.0):
+        path = tmp_path / "take.amc"
+        save_amc(path, Motion(skeleton, dofs, fps))
+        assert rate_comment(fps) in path.read_text().splitlines()[:3]
+        assert load_amc(path, skeleton).fps == pytest.approx(fps)
+        assert load_amc(path, skeleton, fps=24.0).fps == 24.0  # the caller's rate wins
+    assert stated_fps(["#!OML:ASF x", "# Frame rate: 25 fps"]) == 25.0
+    assert stated_fps(["# frame rate: 0 fps", "# 30 fps", "# frame rate: fast"]) is None
+    for bad in (0.0, -30.0, float("nan")):
+        with pytest.raises(ValueError):
+            rate_comment(bad)

@@ -618,11 +618,18 @@ def test_capture_outputs_in_the_viewer(page, tmp_path):
                 "--max-frames", "20"]) == 0
     skeleton = load_asf(tmp_path / "sample.asf")
     positions = forward_kinematics(skeleton, load_amc(out, skeleton, fps=30).dofs)
-    with ViewerServer(load_source(out, fps=30), video=tmp_path / "o.mp4") as server:
+    with ViewerServer(load_source(out), video=tmp_path / "o.mp4") as server:  # its rate from the AMC's comment
         server.start()
         open_viewer(page, server.url)
+        assert page.evaluate("viewer.fps") == 30
         for f in (0, 19):
             assert_joints_equal(page.evaluate(f"viewer.jointsAt({f})"), skeleton.names, positions[f])
+        # dropped on the page, the AMC states its rate to the browser's reader too (CMU's 120 else)
+        asf_bytes, amc_bytes = (tmp_path / "sample.asf").read_bytes(), out.read_bytes()
+        assert drop(page, [("sample.asf", asf_bytes), ("sample.amc", amc_bytes)])["frameCount"] == 20
+        assert page.evaluate("viewer.fps") == 30
+        drop(page, [("sample.asf", asf_bytes), ("sample.amc", amc_bytes.replace(b"# frame rate: 30 fps", b"#"))])
+        assert page.evaluate("viewer.fps") == 120
     track = read_joints_json(tmp_path / "j.json")
     with ViewerServer(load_source(tmp_path / "j.json")) as server:
         server.start()

@@ -436,7 +436,7 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
     from videomocap.fitting import bones, contacts
     from videomocap.fitting.monocular import CAMERA_FROM_WORLD, FOOT_POINTS, LIVE_SETTINGS, MonocularFitter, live_lift
     from videomocap.render import write_mp4
-    from videomocap.skeleton import Motion, amc_bone_order, forward_kinematics, save_asf
+    from videomocap.skeleton import Motion, amc_bone_order, forward_kinematics, rate_comment, save_asf
 
     summary = CaptureSummary(live=True)
     start = time.perf_counter()
@@ -464,7 +464,8 @@ def _capture_live(spec, output_amc: Path, asf_path: Path, *, joints, keypoints_o
                                  LIVE_SETTINGS)
         denoiser = OnlineDenoiser(skeleton, fps, prior, lag=LIVE_LAG) if prior else None
         lifting = live_lift(fitter, cam) if lift else None  # the causal lifter, when shipped
-        writer = acclaim.AmcWriter(output_amc, amc_bone_order(skeleton), comments=("#!OML:ASF videomocap capture",))
+        writer = acclaim.AmcWriter(output_amc, amc_bone_order(skeleton),
+                                   comments=("#!OML:ASF videomocap capture", rate_comment(fps)))
         pending: list[np.ndarray] = []  # clean camera-aligned dofs waiting for the floor
         state = {"floor": None, "written": 0, "last": None}
         feet: list[np.ndarray] = []

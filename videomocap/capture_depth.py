@@ -26,7 +26,7 @@ import numpy as np
 
 from videomocap import acclaim
 from videomocap.atomic import atomic_path
-from videomocap.skeleton import Skeleton, amc_bone_order, forward_kinematics, load_asf, save_asf
+from videomocap.skeleton import Skeleton, amc_bone_order, forward_kinematics, load_asf, rate_comment, save_asf
 
 TEMPLATE_ASF = Path(__file__).resolve().parent / "data" / "07.asf.gz"
 DEPTH_MODEL = Path(__file__).resolve().parents[1] / "models" / "depth_joints.onnx"  # the shipped detector
@@ -239,7 +239,7 @@ def capture_depth(
             for t in range(first + 1, n):
                 if not fitted[t]:
                     dofs[t] = dofs[t - 1]
-        with acclaim.AmcWriter(output_amc, amc_bone_order(skeleton), comments=_amc_comments(asf_path)) as writer:
+        with acclaim.AmcWriter(output_amc, amc_bone_order(skeleton), comments=_amc_comments(asf_path, fps)) as writer:
             for t in range(first, n):
                 writer.write_frame(t - first + 1, amc_values(skeleton, dofs[t]))
         save_asf(asf_path, skeleton)
@@ -291,8 +291,8 @@ def capture_depth(
     )
 
 
-def _amc_comments(asf_path: Path) -> tuple[str, ...]:
-    return ("#!OML:ASF " + asf_path.name, "# videomocap capture_depth")
+def _amc_comments(asf_path: Path, fps: float) -> tuple[str, ...]:
+    return ("#!OML:ASF " + asf_path.name, "# videomocap capture_depth", rate_comment(fps))
 
 
 LIVE_LAG = 8  # frames the live prior holds back (267 ms at 30 fps)
@@ -343,7 +343,7 @@ class _LiveStream:
 
             self.denoiser = OnlineDenoiser(bound.skeleton, self.fps, bound, lag=LIVE_LAG)
         self.writer = acclaim.AmcWriter(
-            self.output_amc, amc_bone_order(self.skeleton), comments=_amc_comments(self.asf_path)
+            self.output_amc, amc_bone_order(self.skeleton), comments=_amc_comments(self.asf_path, self.fps)
         )
 
     def _push(self, record: dict) -> None:
@@ -376,7 +376,7 @@ class _LiveStream:
             self.fitter.freeze_lengths()
             self.skeleton = self.fitter.skeleton
             with acclaim.AmcWriter(
-                self.output_amc, amc_bone_order(self.skeleton), comments=_amc_comments(self.asf_path)
+                self.output_amc, amc_bone_order(self.skeleton), comments=_amc_comments(self.asf_path, self.fps)
             ):
                 pass
             save_asf(self.asf_path, self.skeleton)

@@ -82,6 +82,10 @@ def _person_box(text: str) -> tuple[float, float, float, float]:
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
+# AMC has no rate field: videomocap's AMC files state theirs in a comment (skeleton.rate_comment)
+_AMC_RATE_HELP = "(default: the rate the AMC's comment states, as videomocap writes it; else CMU's: 120, or 60)"
+
+
 def _motion_from_args(amc: str, asf: str | None, fps: float | None):
     """Load ``amc`` on ``asf`` (or the ASF beside it)."""
     from videomocap.skeleton import find_asf, load_amc, load_asf
@@ -97,7 +101,7 @@ def _add_info(subparsers) -> None:
     )
     parser.add_argument("files", nargs="+", metavar="FILE", help=".asf, .amc or .bvh (.gz too)")
     parser.add_argument("--asf", help="skeleton for AMC files (default: the ASF beside each AMC)")
-    parser.add_argument("--fps", type=float, help="frame rate of AMC files (default: CMU's, 120 or 60)")
+    parser.add_argument("--fps", type=float, help="frame rate of AMC files " + _AMC_RATE_HELP)
     parser.add_argument("--json", action="store_true", help="one JSON object per file instead of text")
     parser.set_defaults(func=_run_info)
 
@@ -134,7 +138,7 @@ def _add_render(subparsers) -> None:
     parser.add_argument("--view", choices=sorted(VIEWS), default="perspective")
     parser.add_argument("--fixed", action="store_true", help="fixed camera framing the whole path (default: follow)")
     parser.add_argument("--size", default=None, help="WIDTHxHEIGHT (default 640x480; 320x240 per png tile)")
-    parser.add_argument("--fps", type=float, help="frame rate of the AMC (default: CMU's)")
+    parser.add_argument("--fps", type=float, help="frame rate of the AMC " + _AMC_RATE_HELP)
     parser.add_argument("--out-fps", type=float, default=30.0, help="animation frame rate (default 30)")
     parser.add_argument("--frames", type=int, default=12, help="contact sheet: number of frames")
     parser.set_defaults(func=_run_render)
@@ -178,7 +182,7 @@ def _add_export(subparsers) -> None:
     parser.add_argument("--amc", required=True, help="motion (AMC; .gz too)")
     parser.add_argument("--asf", help="skeleton (default: the ASF beside the AMC)")
     parser.add_argument("-o", "--output", required=True, help="OUT.bvh")
-    parser.add_argument("--fps", type=float, help="frame rate of the AMC (default: CMU's, 120 or 60)")
+    parser.add_argument("--fps", type=float, help="frame rate of the AMC " + _AMC_RATE_HELP)
     parser.add_argument(
         "--scale", type=float, default=100.0, help="BVH units per metre (default 100: centimetres; 1: metres)"
     )
@@ -211,7 +215,7 @@ def _add_view(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("motion", metavar="MOTION", help="an .amc (ASF beside it or --asf), .bvh or joints .json")
     p.add_argument("--asf", help="the ASF skeleton of an AMC MOTION (default: the one beside it)")
-    p.add_argument("--fps", type=float, help="frame rate of an AMC (default: CMU's, 120 or 60)")
+    p.add_argument("--fps", type=float, help="frame rate of an AMC " + _AMC_RATE_HELP)
     p.add_argument("--video", help="a video to play in sync with the motion (mp4/webm)")
     p.add_argument("--compare", metavar="OTHER", help="a second motion, drawn in another colour, with MPJPE")
     p.add_argument("--compare-asf", help="the ASF of an AMC given to --compare")
@@ -400,7 +404,7 @@ def _add_prior(subparsers: argparse._SubParsersAction) -> None:
     denoise.add_argument("--asf", help="skeleton (default: the ASF beside the AMC)")
     denoise.add_argument("--amc", required=True, help="noisy motion (.amc, .amc.gz)")
     denoise.add_argument("-o", "--output", required=True, metavar="CLEAN.amc", help="AMC to write")
-    denoise.add_argument("--fps", type=float, help="frame rate (default: CMU's, 120 or 60)")
+    denoise.add_argument("--fps", type=float, help="frame rate " + _AMC_RATE_HELP)
     denoise.add_argument("--online", action="store_true", help="causal fixed-lag mode (as live capture)")
     denoise.add_argument("--lag", type=int, default=8, help="online lag in frames (default 8)")
     denoise.add_argument("--prior", help="prior file (default: the shipped models/prior_cmu.npz)")

@@ -421,7 +421,7 @@ class Motion:
             bones=tuple(values),
             frames=np.arange(1, self.n_frames + 1),
             values=values,
-            comments=("#!OML:ASF written by videomocap",),
+            comments=("#!OML:ASF written by videomocap", rate_comment(self.fps)),
         )
 
 
@@ -673,6 +673,28 @@ def default_fps(path: str | Path) -> float:
     return 60.0 if match and match.group(1) in _CMU_60FPS_SUBJECTS else CMU_FPS
 
 
+# AMC has no rate field; the AMC files videomocap writes say theirs in a comment, which every
+# reader skips (``#`` lines) and ``load_amc`` reads back, so that a 30 fps capture is not taken
+# for a 120 fps CMU clip by ``export``, ``info`` or ``view``
+_RATE_COMMENT = re.compile(r"#\s*frame rate:?\s*([0-9]+(?:\.[0-9]*)?)\s*fps\b", flags=re.IGNORECASE)
+
+
+def rate_comment(fps: float) -> str:
+    """The AMC comment line that records ``fps``: ``# frame rate: 30 fps``."""
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"a frame rate must be positive, got {fps!r}")
+    return f"# frame rate: {float(fps):g} fps"
+
+
+def stated_fps(comments: Sequence[str]) -> float | None:
+    """The rate an AMC's comments state (``rate_comment``), or None."""
+    for comment in comments:
+        match = _RATE_COMMENT.match(comment.strip())
+        if match and float(match.group(1)) > 0:
+            return float(match.group(1))
+    return None
+
+
 def load_asf(path: str | Path) -> Skeleton:
     """Read an ASF file (``.gz`` too) into a ``Skeleton``; ``FormatError`` on bad input."""
     asf = acclaim.read_asf(path)
@@ -683,9 +705,10 @@ def load_asf(path: str | Path) -> Skeleton:
 
 
 def load_amc(path: str | Path, skeleton: Skeleton, fps: float | None = None) -> Motion:
-    """Read an AMC file onto ``skeleton``; ``fps`` defaults to CMU's rate (``default_fps``)."""
+    """Read an AMC file onto ``skeleton``; ``fps`` defaults to the rate its comments state
+    (``rate_comment``, as videomocap writes it), else CMU's (``default_fps``)."""
     amc = acclaim.read_amc(path)
-    return Motion.from_amc(skeleton, amc, fps or default_fps(path), path=path)
+    return Motion.from_amc(skeleton, amc, fps or stated_fps(amc.comments) or default_fps(path), path=path)
 
 
 def save_asf(path: str | Path, skeleton: Skeleton) -> None:

@@ -474,8 +474,16 @@
     return { name, text };
   }
 
-  // CMU's rate for a clip name (60 fps for subjects 60 and 61), as skeleton.default_fps.
-  function defaultFps(name) {
+  // An AMC's rate, as skeleton.load_amc finds it: the comment videomocap writes
+  // ("# frame rate: 30 fps", skeleton.rate_comment), else CMU's rate for the clip name (60 fps
+  // for subjects 60 and 61, else 120; skeleton.default_fps).
+  function amcFps(name, text) {
+    for (const line of text.split(/\r?\n/)) {
+      const trimmed = line.trim();
+      if (!trimmed.startsWith("#")) continue;
+      const stated = /^#\s*frame rate:?\s*([0-9]+(?:\.[0-9]*)?)\s*fps\b/i.exec(trimmed);
+      if (stated && Number(stated[1]) > 0) return Number(stated[1]);
+    }
     const match = /^(\d+)_\d+\.amc/i.exec(name);
     return match && (match[1] === "60" || match[1] === "61") ? 60 : 120;
   }
@@ -493,7 +501,7 @@
       const skeleton = asf || state.asf;
       if (!skeleton) throw new M.FormatError(amc.name, null, "drop its ASF with it");
       motion = M.fromAcclaim(skeleton.text, amc.text, {
-        fps: defaultFps(amc.name),
+        fps: amcFps(amc.name, amc.text),
         name: amc.name,
         asfName: skeleton.name,
         amcName: amc.name,
