@@ -87,6 +87,20 @@ def test_the_amc_states_the_inputs_frame_rate_which_export_reads_back(offline, t
     assert frame_time and abs(float(frame_time[0].split(":")[1]) - 1 / 30) < 1e-6
 
 
+def test_capture_bvh_is_the_export_of_its_amc(tmp_path):
+    require_data("body")
+    out = tmp_path / "walk.amc"
+    assert main(["capture", str(SAMPLE), "-o", str(out), "--keypoints-in", str(KEYPOINTS), "--max-frames", "8",
+                 "--bvh", str(tmp_path / "walk.bvh")]) == 0
+    assert main(["export", "--amc", str(out), "-o", str(tmp_path / "exported.bvh")]) == 0
+    text = (tmp_path / "walk.bvh").read_text()
+    assert text == (tmp_path / "exported.bvh").read_text()
+    assert "Frames: 8" in text and "Frame Time: 0.0333333" in text
+    # a usage error, before anything is captured
+    assert main(["capture", str(SAMPLE), "-o", str(tmp_path / "x.amc"), "--bvh", str(tmp_path / "x.txt")]) == 2
+    assert not (tmp_path / "x.amc").exists()
+
+
 def test_amc_reads_back_in_an_independent_spec_reader(offline):
     skeleton = load_asf(offline / "walk.asf")
     motion = load_amc(offline / "walk.amc", skeleton, fps=30.0)

@@ -572,6 +572,8 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--keypoints-in", metavar="FILE", help="use these 2D keypoints (a --keypoints file or a "
                    "'videomocap synth' annotations.json) instead of the keypoint model")
     p.add_argument("--overlay", metavar="OUT.mp4", help="the input with keypoints and the fitted skeleton")
+    p.add_argument("--bvh", metavar="OUT.bvh", help="also the motion as BVH (centimetres, the input's frame rate), "
+                   "as 'videomocap export' writes it")
     p.add_argument("--no-prior", action="store_true", help="switch the CMU motion prior off (for comparison)")
     p.add_argument("--no-lift", action="store_true",
                    help="colour inputs: fit without the 2D-to-3D lifting network (offline and live; for comparison)")
@@ -603,6 +605,8 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
             raise UsageError(f"--max-frames must be >= 1, got {args.max_frames}")
         if args.overlay and not str(args.overlay).lower().endswith(".mp4"):
             raise UsageError(f"--overlay must end in .mp4, got {args.overlay!r}")
+        if args.bvh and not str(args.bvh).lower().endswith(".bvh"):
+            raise UsageError(f"--bvh must end in .bvh, got {args.bvh!r}")
         if args.intrinsics and not Path(args.intrinsics).is_file():
             raise FileNotFoundError(f"no such file: {args.intrinsics}")
         options = {}
@@ -633,6 +637,15 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
         print(f"videomocap capture: {line}")
         for name, path in getattr(summary, "outputs", {}).items():
             print(f"  {name:<9} {path}")
+        if args.bvh:  # from the AMC as written (what an interrupted capture kept), at the rate it states
+            from videomocap.bvh import write_bvh
+
+            motion = _motion_from_args(args.output, args.asf or str(Path(args.output).with_suffix(".asf")), None)
+            if motion.n_frames == 0:
+                print("videomocap capture: no frames fitted, so no BVH", file=sys.stderr)
+                return 0
+            write_bvh(args.bvh, motion)
+            print(f"  {'bvh':<9} {args.bvh}")
         return 0
 
     p.set_defaults(func=run)
