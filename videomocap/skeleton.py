@@ -421,7 +421,8 @@ class Motion:
             bones=tuple(values),
             frames=np.arange(1, self.n_frames + 1),
             values=values,
-            comments=("#!OML:ASF written by videomocap", rate_comment(self.fps)),
+            comments=("#!OML:ASF written by videomocap",)
+            + ((rate_comment(self.fps),) if np.isfinite(self.fps) and self.fps > 0 else ()),
         )
 
 
