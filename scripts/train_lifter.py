@@ -120,6 +120,18 @@ def grow_from(model, state: dict) -> int:
     return len(new)
 
 
+def folded_convolutions(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The ``(weight, bias)`` of each convolution of a lifter that ``export`` wrote (each batch
+    norm folded in), in graph order: expand, then per block its kernel-3 and 1x1 convolutions,
+    then shrink."""
+    import onnx
+    from onnx import numpy_helper
+
+    graph = onnx.load(str(path)).graph
+    arrays = {i.name: np.array(numpy_helper.to_array(i)) for i in graph.initializer}
+    return [(arrays[n.input[1]], arrays[n.input[2]]) for n in graph.node if n.op_type == "Conv"]
+
+
 def unfold_onnx(model, path: Path, x: np.ndarray) -> dict:
     """Load a lifter that ``export`` wrote (each batch norm folded into its convolution) into
     ``model`` (the same width and blocks), so that a run can go on from the shipped
@@ -129,20 +141,15 @@ def unfold_onnx(model, path: Path, x: np.ndarray) -> dict:
     back: the network computes what the ONNX model does, exactly in eval mode, and in training
     mode on batches like ``x``. Returns its provenance from its sidecar, as ``started_from``
     reads it back: ``checkpoint``, ``sha256``, ``command``, ``val`` and the chain before it."""
-    import onnx
     import torch
-    from onnx import numpy_helper
 
-    graph = onnx.load(str(path)).graph
-    arrays = {i.name: np.array(numpy_helper.to_array(i)) for i in graph.initializer}
-    convs = [n for n in graph.node if n.op_type == "Conv"]
+    folded = folded_convolutions(path)
     layers = [(model.expand, model.expand_bn)]
     for i in range(len(model.convs)):
         layers += [(model.convs[i], model.bns[i]), (model.points[i], model.point_bns[i])]
-    if len(convs) != len(layers) + 1:
-        raise ValueError(f"{path}: {len(convs)} convolutions, "
+    if len(folded) != len(layers) + 1:
+        raise ValueError(f"{path}: {len(folded)} convolutions, "
                          f"a lifter of {len(model.convs)} blocks has {len(layers) + 1}")
-    folded = [(arrays[n.input[1]], arrays[n.input[2]]) for n in convs]
     for (conv, bn), (weight, bias) in zip(layers, folded[:-1], strict=True):
         if tuple(conv.weight.shape) != weight.shape:
             raise ValueError(f"{path}: a {weight.shape} convolution where this model has {tuple(conv.weight.shape)}")
@@ -635,9 +642,7 @@ def window_form(source: Path, output: Path | None = None) -> Path:
     source = Path(source)
     output = Path(output) if output is not None else window_model_path(source)
     rf = receptive_field_of(source)
-    graph = onnx.load(str(source)).graph
-    arrays = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
-    convs = [(arrays[n.input[1]], arrays[n.input[2]]) for n in graph.node if n.op_type == "Conv"]
+    convs = folded_convolutions(source)
     blocks = (len(convs) - 2) // 2
     if len(convs) != 2 * blocks + 2 or blocks < 1 or 3 ** (blocks + 1) != rf:
         raise SystemExit(f"{source}: {len(convs)} convolutions and a {rf}-frame window: not an export() lifter")

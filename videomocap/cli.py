@@ -640,7 +640,7 @@ def _add_capture(subparsers: argparse._SubParsersAction) -> None:
         if args.bvh:  # from the AMC as written (what an interrupted capture kept), at the rate it states
             from videomocap.bvh import write_bvh
 
-            motion = _motion_from_args(args.output, args.asf or str(Path(args.output).with_suffix(".asf")), None)
+            motion = _motion_from_args(summary.outputs["amc"], summary.outputs["asf"], None)
             if motion.n_frames == 0:
                 print("videomocap capture: no frames fitted, so no BVH", file=sys.stderr)
                 return 0

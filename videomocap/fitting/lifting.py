@@ -230,18 +230,12 @@ class OnlineLifter:
 def _window_session(lifter: Lifter):
     """An onnxruntime session on ``lifter``'s one-window form, or None when there is none or its
     sidecar does not name ``lifter``'s file (a lifter trained again without ``--window``)."""
-    import json
-
     from videomocap.prior.model import sha256
 
     path = window_model_path(lifter.path)
-    sidecar = path.with_suffix(".json")
-    if not path.exists() or not sidecar.exists():
+    if not path.exists():
         return None
-    try:
-        document = json.loads(sidecar.read_text())
-    except json.JSONDecodeError as error:
-        raise SourceError(f"{sidecar}: not JSON ({error})") from None
+    sidecar, document = _sidecar(path)  # no sidecar: {}, which names no model
     if document.get("source_sha256") != sha256(lifter.path):
         return None
     if document.get("receptive_field") != lifter.receptive_field:
