@@ -80,10 +80,9 @@ class LandmarkKinematics:
         for p, (j, columns, order) in enumerate(self._plan):
             if len(columns) > 3:
                 raise ValueError(f"joint {skeleton.names[j]}: more than 3 rotation channels")
-            for k, i in enumerate(range(len(columns) - 1, -1, -1)):  # slot k: channel i, last applied first
-                slots[p, k] = n + i
             for i in range(len(columns)):
-                k = len(columns) - 1 - i
+                k = len(columns) - 1 - i  # slot k: channel i, last applied first
+                slots[p, k] = n + i
                 channel_slot.append((p, k))
                 channel_axis.append(_AXIS[order[i]])
                 channel_joint.append(j)
@@ -93,7 +92,9 @@ class LandmarkKinematics:
         self._channel_row = np.array([r for r, _ in channel_slot], dtype=np.int64)
         self._channel_k = np.array([k for _, k in channel_slot], dtype=np.int64)
         self._channel_axis = np.array(channel_axis, dtype=np.int64)
-        self._channel_parent = np.array([skeleton.parents[j] for j in channel_joint], dtype=np.int64)
+        channel_parent = np.array([skeleton.parents[j] for j in channel_joint], dtype=np.int64)
+        self._channel_from_parent = (channel_parent >= 0)[:, None, None]
+        self._channel_parent = np.maximum(channel_parent, 0)
         self._chain = [(int(j), int(skeleton.parents[j]), p) for p, j in enumerate(plan_joints)]
         parents = skeleton.parents
         self._starts_from_parent = (parents[self.bone] >= 0)[:, None]
@@ -132,8 +133,7 @@ class LandmarkKinematics:
         if not jacobian:
             return landmarks, None
         columns = partial[self._channel_k, self._channel_row, :, self._channel_axis]  # (Dr, 3)
-        frames = np.where((self._channel_parent >= 0)[:, None, None], rotations[np.maximum(self._channel_parent, 0)],
-                          np.eye(3))
+        frames = np.where(self._channel_from_parent, rotations[self._channel_parent], np.eye(3))
         axes = (frames @ columns[:, :, None])[:, :, 0]  # omega per rotation channel (world)
         pivots = np.where(self._pivot_from_parent, positions[self._pivot_joint], positions[0])
         lever = points[None, :, :] - pivots[:, None, :]  # (Dr, A, 3)
